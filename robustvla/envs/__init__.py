@@ -1,0 +1,26 @@
+"""LIBERO (and later the FR5 twin) as gymnasium environments.
+
+``make(suite, task=..., **kwargs)`` builds :class:`LiberoEnv`; see its module for conventions.
+"""
+
+from __future__ import annotations
+
+from robustvla.envs.libero_env import (
+    CAMERAS,
+    SUITE_MAX_STEPS,
+    LiberoEnv,
+    check_task,
+    init_states,
+    num_tasks,
+    suites,
+    task_instruction,
+)
+
+
+def make(suite: str = "libero_spatial", task: int = 0, **kwargs) -> LiberoEnv:
+    """Build a LIBERO task env. ``kwargs``: resolution, cameras, render_every, lite,
+    fast_visuals, max_episode_steps, settle_steps (see :class:`LiberoEnv`)."""
+    return LiberoEnv(suite=suite, task=task, **kwargs)
+
+
+__all__ = ["CAMERAS", "SUITE_MAX_STEPS", "LiberoEnv", "check_task", "init_states", "make", "num_tasks", "suites", "task_instruction"]

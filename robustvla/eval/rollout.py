@@ -1,0 +1,132 @@
+"""Run a policy in an env with action chunks: execute ``k`` of the ``H`` predicted actions,
+then query again. Images are needed only at queries, so an env built with
+``render_every=k`` renders only then (a recording renders every step).
+
+A policy is anything with ``reset()`` and ``select_chunk(obs) -> (H, action_dim) array``.
+
+Example:
+    >>> import numpy as np, gymnasium as gym
+    >>> env = gym.make("Pendulum-v1")
+    >>> pol = RandomPolicy(env.action_space, chunk_size=4, seed=0)
+    >>> res = rollout(env, pol, seed=0, max_steps=10, n_action_steps=2)
+    >>> res.length, res.n_queries
+    (10, 5)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+
+class ChunkPolicy(Protocol):
+    def reset(self) -> None: ...
+
+    def select_chunk(self, obs: dict) -> np.ndarray: ...
+
+
+class RandomPolicy:
+    """Uniform random actions from the action space, seeded (a plumbing and reference policy)."""
+
+    def __init__(self, action_space, chunk_size: int = 10, seed: int = 0, scale: float = 1.0):
+        self.low, self.high = np.asarray(action_space.low), np.asarray(action_space.high)
+        self.chunk_size, self.seed, self.scale = chunk_size, seed, scale
+        self.reset()
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+
+    def select_chunk(self, obs: dict) -> np.ndarray:
+        u = self.rng.uniform(self.low, self.high, size=(self.chunk_size, self.low.size))
+        return (u * self.scale).astype(np.float32)
+
+
+@dataclass
+class EpisodeResult:
+    success: bool
+    length: int
+    failure_reason: str | None
+    policy_seconds: float
+    env_seconds: float
+    n_queries: int
+    frames: list = field(default_factory=list, repr=False)  # observed agent-view frames at queries
+    actions: list = field(default_factory=list, repr=False)  # executed actions
+
+    def summary(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("frames"), d.pop("actions")
+        return d
+
+
+def rollout(
+    env,
+    policy: ChunkPolicy,
+    seed: int | None = None,
+    init_state: int | None = None,
+    max_steps: int | None = None,
+    n_action_steps: int = 5,
+    recording=None,
+    keep_frames: bool = False,
+) -> EpisodeResult:
+    """One episode; returns success, length, failure reason and timing.
+
+    ``recording`` (a :class:`robustvla.track.Recording`) gets cameras, policy and executed
+    actions, the end-effector path and success/failure events."""
+    options = {"init_state": init_state} if init_state is not None else None
+    t0 = time.perf_counter()
+    obs, info = env.reset(seed=seed, options=options)
+    env_s, pol_s = time.perf_counter() - t0, 0.0
+    base = getattr(env, "unwrapped", env)
+    limit = max_steps or getattr(base, "max_episode_steps", None) or 10**9
+    policy.reset()
+    if recording is not None and "task" in obs:
+        recording.log_instruction(obs["task"])
+    frames, executed, queue = [], [], []
+    success, failure, n_queries, step = False, None, 0, 0
+    while step < limit:
+        if not queue:
+            t0 = time.perf_counter()
+            chunk = np.asarray(policy.select_chunk(obs))
+            pol_s += time.perf_counter() - t0
+            n_queries += 1
+            queue = list(chunk[:n_action_steps])
+            if keep_frames and "pixels" in obs:
+                frames.append(next(iter(obs["pixels"].values())))
+        action = queue.pop(0)
+        if recording is not None:
+            _record_step(recording, base, step, obs, action)
+        t0 = time.perf_counter()
+        obs, _, terminated, truncated, info = env.step(action)
+        env_s += time.perf_counter() - t0
+        executed.append(np.asarray(info.get("executed_action", np.clip(action, -1, 1))))
+        if recording is not None:
+            recording.log_action("executed", executed[-1])
+        step += 1
+        if info.get("success", False):
+            success = True
+            break
+        if terminated or truncated:
+            failure = info.get("failure_reason", "terminated" if terminated else "truncated")
+            break
+    else:
+        failure = "max_steps"
+    if success:
+        failure = None
+    if recording is not None:
+        recording.set_step(step)
+        recording.log_event("success" if success else f"failure: {failure}", level="INFO" if success else "WARN")
+    return EpisodeResult(success, step, failure, pol_s, env_s, n_queries, frames, executed)
+
+
+def _record_step(rec, base, step: int, obs: dict, action) -> None:
+    rec.set_step(step, sim_time=step * 0.05)
+    if "pixels" in obs:
+        rec.log_cameras(obs["pixels"], kind="observed")
+    rec.log_action("policy", action)
+    if "agent_pos" in obs:
+        rec.log_eef(np.asarray(obs["agent_pos"])[:3])
+    if hasattr(base, "object_positions"):
+        rec.log_objects(base.object_positions())

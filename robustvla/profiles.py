@@ -1,0 +1,134 @@
+"""Named run sizes: ``smoke`` (CI), ``cpu`` (the default honest small reproduction), ``paper``.
+
+One parameter, ``profile``, sizes every notebook and CLI command (DESIGN.md section 2).
+Outputs of a profile go to ``reports/<profile>/`` unless an output folder is given.
+
+Example:
+    >>> from robustvla.profiles import get_profile
+    >>> p = get_profile("smoke")
+    >>> p.name, p.suite, p.tasks
+    ('smoke', 'libero_spatial', (0,))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Every size a notebook or command needs, in one place."""
+
+    name: str
+    description: str
+    # --- environment ---
+    suite: str = "libero_spatial"
+    tasks: tuple[int, ...] = (0,)
+    suites: tuple[str, ...] = ("libero_spatial",)  # suites swept by the evaluation tables
+    resolution: int = 128  # camera height = width, pixels
+    fast_visuals: bool = True  # decimated visual meshes (envs.fast_visuals)
+    lite_render: bool = True  # shadows / reflections off
+    # --- demonstrations ---
+    demos_per_task: int = 50
+    # --- policy and training ---
+    policy: str = "pi0"
+    policy_size: str = "small"
+    train_steps: int = 20_000
+    batch_size: int = 64
+    chunk_size: int = 10  # H: actions predicted per query
+    n_action_steps: int = 5  # k: actions executed per query
+    # --- evaluation ---
+    episodes_per_cell: int = 50  # episodes per (policy, perturbation, task)
+    quickstart_steps: int = 40  # length of the quick-start episode
+    levels: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)  # Fig. 3a noise levels
+    workers: int = 2
+    extra: dict = field(default_factory=dict)
+
+    def replace(self, **changes) -> "Profile":
+        """A copy with some fields changed (e.g. from notebook parameters)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ValueError(f"unknown profile fields {sorted(unknown)}; valid: {sorted(f.name for f in dataclasses.fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def report_dir(self, root: str | Path | None = None) -> Path:
+        """``reports/<profile>/`` under the project (or under ``root`` when given), created."""
+        base = Path(root) if root is not None else PROJECT_ROOT / "reports"
+        out = base / self.name
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    def to_params(self) -> dict:
+        """Flat dict for MLflow params."""
+        d = dataclasses.asdict(self)
+        d.pop("extra")
+        d.pop("description")
+        return {f"profile.{k}": (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in d.items()}
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile(
+        name="smoke",
+        description="CI plumbing check: 1 task, tiny model, tens of steps, 1-2 episodes per cell. Numbers mean nothing.",
+        tasks=(0,),
+        resolution=64,
+        demos_per_task=2,
+        policy_size="tiny",
+        train_steps=20,
+        batch_size=8,
+        episodes_per_cell=1,
+        quickstart_steps=10,
+        levels=(0.0, 1.0),
+        workers=1,
+    ),
+    "cpu": Profile(
+        name="cpu",
+        description="Honest small-scale reproduction on a 2-8 core CPU machine: 4 LIBERO tasks, small pi0-architecture policy trained from scripted demos.",
+        tasks=(0, 1, 2, 3),
+        resolution=128,
+        demos_per_task=50,
+        policy_size="small",
+        train_steps=20_000,
+        batch_size=64,
+        episodes_per_cell=50,
+        quickstart_steps=40,
+        workers=2,
+    ),
+    "paper": Profile(
+        name="paper",
+        description="The paper's settings: 4 LIBERO suites, 50 episodes per task, pretrained pi0 / pi0-FAST from lerobot, GPU.",
+        suite="libero_spatial",
+        suites=("libero_spatial", "libero_object", "libero_goal", "libero_10"),
+        tasks=tuple(range(10)),
+        resolution=256,
+        fast_visuals=False,
+        lite_render=False,
+        demos_per_task=50,
+        policy="pi0",
+        policy_size="full",
+        train_steps=30_000,
+        batch_size=32,
+        chunk_size=50,
+        n_action_steps=50,
+        episodes_per_cell=50,
+        quickstart_steps=100,
+        workers=8,
+    ),
+}
+
+DEFAULT_PROFILE = "cpu"
+
+
+def get_profile(name: str | Profile = DEFAULT_PROFILE, **overrides) -> Profile:
+    """Look up a profile by name (``smoke``, ``cpu``, ``paper``), optionally overriding fields."""
+    if isinstance(name, Profile):
+        prof = name
+    else:
+        if name not in PROFILES:
+            raise ValueError(f"unknown profile {name!r}; valid profiles: {', '.join(PROFILES)}")
+        prof = PROFILES[name]
+    return prof.replace(**overrides) if overrides else prof

@@ -1,0 +1,157 @@
+"""MLflow helpers: one embedded sqlite store by default, runs looked up by their params.
+
+Every run (demos, train, eval) is an MLflow run whose params fully describe it. A notebook
+that needs a result looks it up by those params and computes it only when no *finished* run
+has them (``get_or_compute``), which makes batch reproduction resumable: a crashed run is
+marked FAILED by MLflow and is never mistaken for a result.
+
+Store location: ``$MLFLOW_TRACKING_URI`` when set, else ``sqlite:///<project>/mlflow.db``,
+with artifacts next to it in ``<project>/mlartifacts`` (view with
+``mlflow ui --backend-store-uri sqlite:///mlflow.db``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import mlflow
+from mlflow.entities import Run
+
+from robustvla.profiles import PROJECT_ROOT
+
+PARAMS_HASH_TAG = "robustvla.params_hash"
+KIND_TAG = "robustvla.kind"
+MAX_PARAM_LEN = 6000  # MLflow 3 param value limit
+
+
+def tracking_uri() -> str:
+    """The MLflow store in force: ``$MLFLOW_TRACKING_URI`` or the project's sqlite file."""
+    return os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{PROJECT_ROOT / 'mlflow.db'}"
+
+
+def _artifact_root(uri: str) -> str:
+    """Artifacts live beside a sqlite store (``<db folder>/mlartifacts``), never in the cwd."""
+    if uri.startswith("sqlite:///"):
+        db = Path(uri[len("sqlite:///") :])
+        return (db.parent / "mlartifacts").resolve().as_uri()
+    return os.environ.get("ROBUSTVLA_ARTIFACT_ROOT", "")
+
+
+def experiment_name(kind: str, profile: str) -> str:
+    """``robustvla/<profile>/<kind>``, e.g. ``robustvla/cpu/eval``."""
+    return f"robustvla/{profile}/{kind}"
+
+
+def setup_mlflow(experiment: str | None = None, uri: str | None = None) -> str | None:
+    """Point MLflow at the store and (optionally) select/create ``experiment``; returns its id."""
+    uri = uri or tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    if experiment is None:
+        return None
+    exp = mlflow.get_experiment_by_name(experiment)
+    if exp is None:
+        root = _artifact_root(uri)
+        exp_id = mlflow.create_experiment(
+            experiment, artifact_location=f"{root}/{experiment.replace('/', '_')}" if root else None
+        )
+    else:
+        exp_id = exp.experiment_id
+    mlflow.set_experiment(experiment_id=exp_id)
+    return exp_id
+
+
+def flatten_params(params: Mapping[str, Any], prefix: str = "") -> dict[str, str]:
+    """Nested dicts to ``a.b`` keys with string values (lists/tuples comma-joined)."""
+    flat: dict[str, str] = {}
+    for key, value in params.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, Mapping):
+            flat.update(flatten_params(value, prefix=f"{name}."))
+        elif isinstance(value, (list, tuple)):
+            flat[name] = ",".join(map(str, value))
+        else:
+            flat[name] = str(value)
+    for key, value in flat.items():
+        if len(value) > MAX_PARAM_LEN:
+            raise ValueError(f"param {key!r} is {len(value)} characters; MLflow keeps at most {MAX_PARAM_LEN}")
+    return flat
+
+
+def params_hash(params: Mapping[str, Any]) -> str:
+    """Stable 16-hex-digit key of a run's flattened params (the get-or-compute lookup key)."""
+    blob = json.dumps(flatten_params(params), sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def find_run(experiment: str, params: Mapping[str, Any], status: str = "FINISHED") -> Run | None:
+    """The newest run of ``experiment`` whose params hash to ``params_hash(params)``, or None."""
+    setup_mlflow()
+    exp = mlflow.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    runs = mlflow.search_runs(
+        experiment_ids=[exp.experiment_id],
+        filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{params_hash(params)}' and attributes.status = '{status}'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+        output_format="list",
+    )
+    return runs[0] if runs else None
+
+
+@contextlib.contextmanager
+def start_run(
+    experiment: str,
+    params: Mapping[str, Any],
+    kind: str | None = None,
+    run_name: str | None = None,
+    nested: bool = False,
+    tags: Mapping[str, str] | None = None,
+) -> Iterator[mlflow.ActiveRun]:
+    """Start a run in ``experiment`` with ``params`` logged and the params-hash tag set.
+
+    A run left by an exception is marked FAILED (so lookups never return it)."""
+    setup_mlflow(experiment)
+    all_tags = {PARAMS_HASH_TAG: params_hash(params), **(tags or {})}
+    if kind:
+        all_tags[KIND_TAG] = kind
+    with mlflow.start_run(run_name=run_name, nested=nested, tags=all_tags) as run:
+        flat = flatten_params(params)
+        items = list(flat.items())
+        for i in range(0, len(items), 100):  # log_params takes at most 100 at once
+            mlflow.log_params(dict(items[i : i + 100]))
+        yield run
+
+
+def get_or_compute(
+    experiment: str,
+    params: Mapping[str, Any],
+    compute: Callable[[mlflow.ActiveRun], Any],
+    kind: str | None = None,
+    run_name: str | None = None,
+) -> Run:
+    """Return the finished run with these params, or run ``compute(active_run)`` inside a new one.
+
+    ``compute`` logs whatever it produces (metrics, artifacts) into the active run."""
+    found = find_run(experiment, params)
+    if found is not None:
+        return found
+    with start_run(experiment, params, kind=kind, run_name=run_name) as active:
+        compute(active)
+        run_id = active.info.run_id
+    return mlflow.get_run(run_id)
+
+
+def log_dataframe(df, artifact_file: str) -> None:
+    """Log a pandas DataFrame as a CSV artifact of the active run."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / Path(artifact_file).name
+        df.to_csv(path, index=False)
+        parent = str(Path(artifact_file).parent)
+        mlflow.log_artifact(str(path), artifact_path=None if parent == "." else parent)
