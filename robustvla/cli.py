@@ -1,8 +1,9 @@
 """The ``robustvla`` command: ``robustvla <subcommand> --help`` for each.
 
-Subcommands so far: ``envs`` (list LIBERO suites and tasks), ``quickstart`` (one recorded
-random episode), ``reproduce`` (every notebook through papermill at a profile), ``view`` (open
-a Rerun recording, from a file or an MLflow run).
+Subcommands: ``envs`` (list LIBERO suites and tasks), ``quickstart`` (one recorded random
+episode), ``demos`` (scripted-expert demonstrations), ``eval`` / ``sweep`` / ``results``
+(evaluation grids), ``reproduce`` (every notebook through papermill at a profile), ``view``
+(open a Rerun recording, from a file or an MLflow run).
 """
 
 from __future__ import annotations
@@ -33,6 +34,74 @@ def _cmd_quickstart(args) -> int:
     out = quickstart_episode(profile=args.profile, suite=args.suite, task=args.task, seed=args.seed, init_state=args.init_state, steps=args.steps, out_dir=args.out)
     print(out["result"].summary())
     print(f"MLflow run {out['run_id']}; Rerun recording {out['rrd_path']}")
+    return 0
+
+
+def _cmd_demos(args) -> int:
+    from robustvla.data.cli_demos import parse_tasks, run_demos
+    from robustvla.data.demos import DatasetError, DemoConfig, _check_writable, data_dir
+
+    cfg = DemoConfig(
+        suite=args.suite, tasks=parse_tasks(args.tasks), episodes=args.episodes, resolution=args.resolution, seed=args.seed,
+        dart_sigma=args.dart_sigma, joint_noise=args.joint_noise, object_shift=args.object_shift, fast_visuals=not args.full_visuals,
+    )
+    root = args.data_dir / "demos" if args.data_dir else data_dir() / "demos"
+    try:
+        _check_writable(root)
+        path = run_demos(cfg, root, profile=args.profile)
+    except DatasetError as err:
+        raise ValueError(str(err)) from None
+    print(path)
+    return 0
+
+
+def _sweep_from_args(args):
+    from robustvla.data.cli_demos import parse_tasks
+    from robustvla.eval.sweep import SweepConfig
+
+    env = {"resolution": args.resolution, "n_action_steps": args.n_action_steps}
+    if args.max_steps:
+        env["max_steps"] = args.max_steps
+    return SweepConfig.from_dict(
+        {
+            "policies": args.policy, "suite": args.suite, "tasks": list(parse_tasks(args.tasks)), "perturbations": args.perturbation,
+            "levels": args.levels, "episodes": args.episodes, "base_seed": args.seed, "env": env, "workers": args.workers,
+            "executor": args.executor, "record_episodes": args.record, "profile": args.profile,
+        }
+    )
+
+
+def _cmd_eval(args) -> int:
+    from robustvla.eval.sweep import run_sweep
+
+    cfg = _sweep_from_args(args)
+    df = run_sweep(cfg, root=args.results_dir)
+    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high", "mean_length"]].to_string(index=False))
+    return 0
+
+
+def _cmd_sweep(args) -> int:
+    from robustvla.eval.sweep import load_sweep_config, run_sweep
+
+    cfg = load_sweep_config(args.config)
+    if args.profile:
+        cfg.profile = args.profile
+    df = run_sweep(cfg, root=args.results_dir)
+    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
+    return 0
+
+
+def _cmd_results(args) -> int:
+    from robustvla.eval.harness import results_dir
+    from robustvla.eval.sweep import results_table
+
+    df = results_table(args.results_dir or results_dir(args.profile))
+    if df.empty:
+        print("no results yet")
+        return 0
+    if args.csv:
+        df.to_csv(args.csv, index=False)
+    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
     return 0
 
 
@@ -85,6 +154,53 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, default=None)
     p.add_argument("--out", type=Path, default=None, help="output folder (default reports/<profile>/)")
     p.set_defaults(func=_cmd_quickstart)
+
+    p = sub.add_parser("demos", help="generate scripted-expert demonstrations as a LeRobotDataset")
+    p.add_argument("--suite", default="libero_spatial")
+    p.add_argument("--tasks", default="0,1,2,3", help="task ids, e.g. 0,1,2,3 or 0-3")
+    p.add_argument("--episodes", type=int, default=50, help="successful episodes per task")
+    p.add_argument("--resolution", type=int, default=128, help="camera height = width (pixels)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dart-sigma", type=float, default=0.1, help="std of noise on the executed arm action (labels stay clean)")
+    p.add_argument("--joint-noise", type=float, default=0.05, help="std (rad) of start-joint noise")
+    p.add_argument("--object-shift", type=float, default=0.02, help="max start xy shift of each object (m)")
+    p.add_argument("--full-visuals", action="store_true", help="render with the original meshes (default: fast visuals)")
+    p.add_argument("--data-dir", type=Path, default=None, help="data folder (default $ROBUSTVLA_DATA or ./data)")
+    p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE)
+    p.set_defaults(func=_cmd_demos)
+
+    def eval_flags(p):
+        p.add_argument("--policy", nargs="+", default=["expert"], help="expert, random, a checkpoint folder, or mlflow:<run_id>")
+        p.add_argument("--suite", default="libero_spatial")
+        p.add_argument("--tasks", default="0")
+        p.add_argument("--perturbation", nargs="+", default=["clean"], help="clean, a registry name (name@level, name:k=v), a+b, mixed, all")
+        p.add_argument("--levels", nargs="*", type=float, default=None)
+        p.add_argument("--episodes", type=int, default=10)
+        p.add_argument("--seed", type=int, default=0, help="base seed of the paired episodes")
+        p.add_argument("--resolution", type=int, default=128)
+        p.add_argument("--n-action-steps", type=int, default=5)
+        p.add_argument("--max-steps", type=int, default=None)
+        p.add_argument("--workers", type=int, default=1)
+        p.add_argument("--executor", default="process", help="process or ray")
+        p.add_argument("--record", type=int, default=2, help="Rerun recordings per cell")
+        p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE)
+        p.add_argument("--results-dir", type=Path, default=None)
+
+    p = sub.add_parser("eval", help="evaluate policies on tasks under one perturbation (or none) for N paired episodes")
+    eval_flags(p)
+    p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("sweep", help="run a grid of evaluation cells from a YAML/TOML config")
+    p.add_argument("config", type=Path)
+    p.add_argument("--profile", choices=profiles, default=None)
+    p.add_argument("--results-dir", type=Path, default=None)
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("results", help="print the tidy table of evaluation results")
+    p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE)
+    p.add_argument("--results-dir", type=Path, default=None)
+    p.add_argument("--csv", type=Path, default=None)
+    p.set_defaults(func=_cmd_results)
 
     p = sub.add_parser("reproduce", help="run every notebook through papermill at a profile (the main job)")
     p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE)

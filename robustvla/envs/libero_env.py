@@ -30,7 +30,9 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import math
 import os
 from typing import Any
@@ -67,7 +69,8 @@ def get_suite(name: str):
     bench = _benchmarks()
     if name not in bench:
         raise ValueError(f"unknown LIBERO suite {name!r}; valid suites: {', '.join(sorted(bench))}")
-    return bench[name]()
+    with contextlib.redirect_stdout(io.StringIO()):  # LIBERO prints its task order
+        return bench[name]()
 
 
 def num_tasks(suite: str) -> int:

@@ -2,7 +2,9 @@
 then query again. Images are needed only at queries, so an env built with
 ``render_every=k`` renders only then (a recording renders every step).
 
-A policy is anything with ``reset()`` and ``select_chunk(obs) -> (H, action_dim) array``.
+A policy is anything with ``reset()`` (or ``reset(seed=...)``: it then gets the episode seed,
+so a sampling policy draws the same noise in every re-run of an episode) and
+``select_chunk(obs) -> (H, action_dim) array``.
 
 Example:
     >>> import numpy as np, gymnasium as gym
@@ -15,6 +17,7 @@ Example:
 
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -31,13 +34,14 @@ class ChunkPolicy(Protocol):
 class RandomPolicy:
     """Uniform random actions from the action space, seeded (a plumbing and reference policy)."""
 
-    def __init__(self, action_space, chunk_size: int = 10, seed: int = 0, scale: float = 1.0):
+    def __init__(self, action_space, chunk_size: int = 10, seed: int = 0, scale: float = 1.0, reseed_per_episode: bool = True):
         self.low, self.high = np.asarray(action_space.low), np.asarray(action_space.high)
         self.chunk_size, self.seed, self.scale = chunk_size, seed, scale
+        self.reseed_per_episode = reseed_per_episode  # False: the policy's own seed every episode
         self.reset()
 
-    def reset(self) -> None:
-        self.rng = np.random.default_rng(self.seed)
+    def reset(self, seed: int | None = None) -> None:
+        self.rng = np.random.default_rng(seed if (seed is not None and self.reseed_per_episode) else self.seed)
 
     def select_chunk(self, obs: dict) -> np.ndarray:
         u = self.rng.uniform(self.low, self.high, size=(self.chunk_size, self.low.size))
@@ -54,10 +58,12 @@ class EpisodeResult:
     n_queries: int
     frames: list = field(default_factory=list, repr=False)  # observed agent-view frames at queries
     actions: list = field(default_factory=list, repr=False)  # executed actions
+    policy_actions: list = field(default_factory=list, repr=False)  # what the policy asked for
 
     def summary(self) -> dict[str, Any]:
         d = asdict(self)
-        d.pop("frames"), d.pop("actions")
+        for k in ("frames", "actions", "policy_actions"):
+            d.pop(k)
         return d
 
 
@@ -81,10 +87,10 @@ def rollout(
     env_s, pol_s = time.perf_counter() - t0, 0.0
     base = getattr(env, "unwrapped", env)
     limit = max_steps or getattr(base, "max_episode_steps", None) or 10**9
-    policy.reset()
+    _reset_policy(policy, seed)
     if recording is not None and "task" in obs:
         recording.log_instruction(obs["task"])
-    frames, executed, queue = [], [], []
+    frames, executed, planned, queue = [], [], [], []
     success, failure, n_queries, step = False, None, 0, 0
     while step < limit:
         if not queue:
@@ -96,6 +102,7 @@ def rollout(
             if keep_frames and "pixels" in obs:
                 frames.append(next(iter(obs["pixels"].values())))
         action = queue.pop(0)
+        planned.append(np.asarray(action))
         if recording is not None:
             _record_step(recording, base, step, obs, action)
         t0 = time.perf_counter()
@@ -118,7 +125,15 @@ def rollout(
     if recording is not None:
         recording.set_step(step)
         recording.log_event("success" if success else f"failure: {failure}", level="INFO" if success else "WARN")
-    return EpisodeResult(success, step, failure, pol_s, env_s, n_queries, frames, executed)
+    return EpisodeResult(success, step, failure, pol_s, env_s, n_queries, frames, executed, planned)
+
+
+def _reset_policy(policy, seed: int | None) -> None:
+    try:
+        accepts_seed = "seed" in inspect.signature(policy.reset).parameters
+    except (TypeError, ValueError):
+        accepts_seed = False
+    policy.reset(seed=seed) if accepts_seed else policy.reset()
 
 
 def _record_step(rec, base, step: int, obs: dict, action) -> None:

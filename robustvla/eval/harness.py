@@ -1,0 +1,263 @@
+"""Fill a grid of evaluation cells: paired episodes, resumable, parallel, tracked.
+
+Results of episode ``i`` of a cell are written atomically to
+``<results>/<cell.key>/episodes/<i>.json`` as soon as it finishes: a killed or crashed run
+resumes without losing or repeating episodes, and the cell key hashes the policy version, so
+results of different policy versions are never mixed. A finished cell is an MLflow run
+(``robustvla/<profile>/eval``) with its params, metrics and per-episode table; a few episodes
+per cell are recorded to Rerun and attached to it.
+
+Executors: ``process`` (one env per worker process, torch threads set per worker) and ``ray``
+(Ray tasks on an existing or local Ray cluster) — the same episodes, the same results.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
+from robustvla.eval.stats import wilson_interval
+from robustvla.profiles import PROJECT_ROOT
+
+EXECUTORS = ("process", "ray")
+EPISODE_FIELDS = ("index", "init_state", "seed", "success", "length", "failure_reason", "policy_seconds", "env_seconds", "n_queries", "perturbations")
+
+
+def results_dir(profile: str) -> Path:
+    return Path(os.environ.get("ROBUSTVLA_RESULTS", PROJECT_ROOT / "results")) / profile
+
+
+# ------------------------------------------------------------------ policies
+def policy_version(spec: str) -> str:
+    """A version string for a policy spec: results are keyed by it."""
+    if spec in ("expert", "random"):
+        if spec == "expert":
+            from robustvla import experts
+
+            return f"expert-{getattr(experts, 'EXPERT_VERSION', '1')}"
+        return "random-1"
+    from robustvla.policies import policy_version as learned_version  # issue 4
+
+    return learned_version(spec)
+
+
+def make_policy(spec: str, env, chunk_size: int = 10):
+    """Build the policy for one episode (the expert is privileged: it reads ``env``'s simulator)."""
+    if spec == "expert":
+        from robustvla import experts
+
+        base = env.unwrapped
+        return experts.ExpertPolicy(base, experts.make_expert(base))
+    if spec == "random":
+        from robustvla.eval.rollout import RandomPolicy
+
+        policy = RandomPolicy(env.action_space, chunk_size=chunk_size, seed=0, scale=0.5)
+        policy.needs_images = False
+        return policy
+    from robustvla.policies import load_policy  # issue 4
+
+    return _cached(("policy", spec), lambda: load_policy(spec))
+
+
+# ------------------------------------------------------------------ worker side
+_CACHE: dict = {}
+
+
+def _cached(key, build: Callable):
+    if key not in _CACHE:
+        _CACHE[key] = build()
+    return _CACHE[key]
+
+
+def _base_env(suite: str, task: int, env: EnvSettings):
+    from robustvla import envs
+
+    return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals))
+
+
+def _init_worker(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(max(1, threads))
+
+
+def run_episode(cell_params: dict, index: int, record_path: str | None = None) -> dict:
+    """Run episode ``index`` of a cell (in whatever process); never raises for a sim failure."""
+    from robustvla.envs import PerturbedEnv
+    from robustvla.eval.rollout import rollout
+
+    cell = cell_from_params(cell_params)
+    init_state, seed = cell.episode(index)
+    spec = PerturbationSpec(cell.perturbation)
+    out = {"index": index, "init_state": init_state, "seed": seed}
+    t0 = time.perf_counter()
+    try:
+        base = _base_env(cell.suite, cell.task, cell.env)
+        perts = spec.build(seed)
+        out["perturbations"] = "+".join(p.name for p in perts) or "clean"
+        env = PerturbedEnv(base, perts)
+        policy = make_policy(cell.policy, env)
+        # render at policy queries only (never for policies blind to images), every step when recording
+        needs_images = getattr(policy, "needs_images", True)
+        base.render_every = 1 if record_path else (cell.env.n_action_steps if needs_images else 10**9)
+        recording = None
+        if record_path:
+            from robustvla.track import Recording
+
+            recording = Recording(record_path, application_id="robustvla_eval")
+        try:
+            res = rollout(env, policy, seed=seed, init_state=init_state, max_steps=cell.env.max_steps, n_action_steps=cell.env.n_action_steps, recording=recording)
+        finally:
+            if recording is not None:
+                recording.close()
+        out.update(res.summary())
+        out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
+    except Exception as err:  # a simulator error ends the episode as a failure, never the sweep
+        _CACHE.pop(("env", cell.suite, cell.task, cell.env), None)
+        out.update(success=False, length=0, failure_reason=f"error: {type(err).__name__}: {err}", policy_seconds=0.0, env_seconds=time.perf_counter() - t0, n_queries=0)
+        out["traceback"] = traceback.format_exc(limit=5)
+    out.setdefault("perturbations", cell.perturbation)
+    return out
+
+
+def cell_from_params(p: dict) -> Cell:
+    p = dict(p)
+    p["env"] = EnvSettings(**p["env"])
+    return Cell(**p)
+
+
+# ------------------------------------------------------------------ executors
+def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[dict]:
+    if workers <= 1:
+        _init_worker(threads)
+        for job in jobs:
+            yield run_episode(*job)
+        return
+    import multiprocessing as mp
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
+        futures = [pool.submit(run_episode, *job) for job in jobs]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
+def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[dict]:
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+
+    @ray.remote(num_cpus=1)
+    def remote_episode(*job):
+        _init_worker(threads)
+        return run_episode(*job)
+
+    pending = [remote_episode.remote(*job) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+# ------------------------------------------------------------------ cells
+def _write_json_atomic(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str))
+    os.replace(tmp, path)
+
+
+def cell_dir(cell: Cell, root: Path) -> Path:
+    return Path(root) / cell.key
+
+
+def load_episodes(cell: Cell, root: Path) -> list[dict]:
+    """Finished episodes of a cell (first ``cell.episodes`` indices only), sorted by index."""
+    folder = cell_dir(cell, root) / "episodes"
+    eps = []
+    for i in range(cell.episodes):
+        p = folder / f"{i:05d}.json"
+        if p.exists():
+            eps.append(json.loads(p.read_text()))
+    return eps
+
+
+def summarize(episodes: list[dict]) -> dict:
+    """Success rate with its Wilson 95% interval, mean length and timing of a cell."""
+    n = len(episodes)
+    k = sum(bool(e["success"]) for e in episodes)
+    lo, hi = wilson_interval(k, n)
+    queries = sum(e.get("n_queries", 0) for e in episodes)
+    return {
+        "episodes_done": n,
+        "successes": k,
+        "success_rate": k / n if n else float("nan"),
+        "ci_low": lo,
+        "ci_high": hi,
+        "mean_length": float(np.mean([e["length"] for e in episodes])) if n else float("nan"),
+        "seconds_per_episode": float(np.mean([e["policy_seconds"] + e["env_seconds"] for e in episodes])) if n else float("nan"),
+        "inference_ms_per_query": 1000 * sum(e["policy_seconds"] for e in episodes) / max(queries, 1),
+        "errors": sum(str(e.get("failure_reason", "")).startswith("error") for e in episodes),
+    }
+
+
+def run_cell(
+    cell: Cell,
+    root: Path,
+    workers: int = 1,
+    executor: str = "process",
+    record_episodes: int = 0,
+    profile: str = "cpu",
+    log_mlflow: bool = True,
+    progress: bool = True,
+    threads_per_worker: int = 1,
+) -> dict:
+    """Run the missing episodes of ``cell``, write each as it finishes, then log the cell."""
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
+    folder = cell_dir(cell, root)
+    _write_json_atomic(folder / "cell.json", cell.to_params())
+    todo = [i for i in range(cell.episodes) if not (folder / "episodes" / f"{i:05d}.json").exists()]
+    jobs = [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
+    run_map = _process_map if executor == "process" else _ray_map
+    from tqdm.auto import tqdm
+
+    with tqdm(total=cell.episodes, initial=cell.episodes - len(todo), desc=f"{cell.policy} {cell.suite}/{cell.task} {cell.perturbation}", unit="ep", disable=not progress) as bar:
+        for ep in run_map(jobs, workers, threads_per_worker):
+            _write_json_atomic(folder / "episodes" / f"{ep['index']:05d}.json", ep)
+            bar.update(1)
+    episodes = load_episodes(cell, root)
+    summary = summarize(episodes)
+    if log_mlflow and summary["episodes_done"] == cell.episodes:
+        summary["mlflow_run_id"] = _log_cell(cell, episodes, summary, folder, profile, record_episodes)
+    return summary
+
+
+def _log_cell(cell: Cell, episodes: list[dict], summary: dict, folder: Path, profile: str, record_episodes: int) -> str:
+    import mlflow
+    import pandas as pd
+
+    from robustvla.track import experiment_name, find_run, log_dataframe, start_run
+    from robustvla.track.versions import package_versions
+
+    params = {**cell.to_params(), "profile": profile, **package_versions()}
+    exp = experiment_name("eval", profile)
+    found = find_run(exp, params)
+    if found is not None:
+        return found.info.run_id
+    spec = PerturbationSpec(cell.perturbation)
+    with start_run(exp, params, kind="eval", run_name=f"{cell.policy}|{cell.suite}/{cell.task}|{cell.perturbation}", tags={"robustvla.cell_key": cell.key, "robustvla.modality": spec.modality}) as run:
+        mlflow.log_metrics({k: float(v) for k, v in summary.items() if isinstance(v, (int, float))})
+        log_dataframe(pd.DataFrame(episodes).drop(columns=["traceback"], errors="ignore"), "episodes.csv")
+        for rrd in sorted((folder / "recordings").glob("*.rrd"))[:record_episodes]:
+            mlflow.log_artifact(str(rrd), artifact_path="rerun")
+        return run.info.run_id

@@ -1,0 +1,142 @@
+"""What an evaluation cell is: a policy, a perturbation, a task, episodes and seeds.
+
+Perturbation spec strings (CLI, sweep configs):
+
+- ``clean``: no perturbation;
+- ``action/gaussian``: the paper's defaults; ``action/gaussian@0.3``: unified level 0.3;
+  ``action/gaussian:sigma=0.2``: explicit parameters (``name@level:k=v,k=v`` combines both);
+- ``observation/gaussian+action/uniform``: a mixed pair applied together;
+- ``mixed``: one input-side and one output-side perturbation drawn per episode from the
+  episode seed (paper section 5.2).
+
+Paired design: episode ``i`` of a task uses LIBERO init state ``i % 50`` and the episode seed
+:func:`episode_seed` (from the base seed, suite, task and ``i`` only), so every policy and every
+re-run meets the same start and the same perturbation draws.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+N_INIT_STATES = 50
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+@dataclass(frozen=True)
+class PerturbationSpec:
+    """A parsed perturbation spec string (see module docstring)."""
+
+    text: str
+
+    def __post_init__(self):
+        self.parts()  # validate early: bad names fail before any episode runs
+
+    def parts(self) -> list[tuple[str, float | None, dict]]:
+        from robustvla import perturbations as P
+
+        if self.text in ("clean", "mixed"):
+            return []
+        out = []
+        for item in self.text.split("+"):
+            name, _, kv = item.partition(":")
+            name, _, level = name.partition("@")
+            params = {}
+            for pair in filter(None, kv.split(",")):
+                k, eq, v = pair.partition("=")
+                if not eq:
+                    raise ValueError(f"bad parameter {pair!r} in {self.text!r}; write name:key=value")
+                params[k.strip()] = _parse_value(v.strip())
+            lvl = float(level) if level else None
+            P.make(name.strip(), level=lvl, **params)  # raises ValueError listing valid choices
+            out.append((name.strip(), lvl, params))
+        return out
+
+    def build(self, episode_seed: int) -> list:
+        """The perturbation objects for one episode (not yet reset)."""
+        from robustvla import perturbations as P
+
+        if self.text == "mixed":
+            return [P.make(n) for n in P.sample_mixed(episode_seed)]
+        return [P.make(n, level=lvl, **params) for n, lvl, params in self.parts()]
+
+    @property
+    def modality(self) -> str:
+        if self.text in ("clean", "mixed") or "+" in self.text:
+            return self.text if self.text in ("clean", "mixed") else "mixed"
+        return self.text.split("/")[0]
+
+    @property
+    def name(self) -> str:
+        return self.text.split("@")[0].split(":")[0]
+
+    @property
+    def level(self) -> float | None:
+        parts = self.parts()
+        return parts[0][1] if len(parts) == 1 else None
+
+
+def episode_seed(base_seed: int, suite: str, task: int, index: int) -> int:
+    """Seed of episode ``index`` of a task: independent of the policy and the perturbation."""
+    digest = hashlib.sha256(f"{base_seed}/{suite}/{task}/{index}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """How the env is built and run for an evaluation (a recorded part of every cell)."""
+
+    resolution: int = 128
+    lite: bool = True
+    fast_visuals: bool = True
+    n_action_steps: int = 5
+    max_steps: int | None = None  # default: the suite's LIBERO limit
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One grid cell: ``episodes`` paired episodes of ``policy`` on (suite, task) under ``perturbation``."""
+
+    policy: str  # policy spec: "expert", "random", a checkpoint folder, or "mlflow:<run_id>"
+    policy_version: str  # content hash / run id+step: results of different versions never mix
+    suite: str
+    task: int
+    perturbation: str = "clean"
+    episodes: int = 50
+    base_seed: int = 0
+    env: EnvSettings = field(default_factory=EnvSettings)
+
+    def __post_init__(self):
+        from robustvla import envs
+
+        envs.check_task(self.suite, self.task)
+        PerturbationSpec(self.perturbation)
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+
+    def to_params(self) -> dict:
+        d = asdict(self)
+        d["env"] = asdict(self.env)
+        return d
+
+    @property
+    def key(self) -> str:
+        """Folder name of the cell's results: a readable prefix + a hash of every param but
+        ``episodes`` (episode ``i`` is the same episode whatever the count, so a cell can grow)."""
+        params = self.to_params()
+        params.pop("episodes")
+        blob = json.dumps(params, sort_keys=True)
+        h = hashlib.sha256(blob.encode()).hexdigest()[:12]
+        pert = self.perturbation.replace("/", "-").replace(":", "_").replace("+", "_plus_").replace("@", "_at_")
+        return f"{self.suite}_t{self.task}_{pert}_{h}"
+
+    def episode(self, index: int) -> tuple[int, int]:
+        """(init state, episode seed) of episode ``index``."""
+        return index % N_INIT_STATES, episode_seed(self.base_seed, self.suite, self.task, index)

@@ -1,0 +1,50 @@
+"""Success-rate statistics: Wilson intervals, paired comparisons (McNemar, paired t-test)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+Z95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95% by default); (0, 1) when n = 0."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    den = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict:
+    """Exact (binomial) McNemar test of paired binary outcomes a, b (same episodes).
+
+    Returns the discordant counts ``a_only`` (a succeeded, b failed), ``b_only`` and the
+    two-sided p-value."""
+    from scipy.stats import binomtest
+
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape:
+        raise ValueError(f"paired outcomes must have the same shape, got {a.shape} and {b.shape}")
+    a_only, b_only = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    n = a_only + b_only
+    p = 1.0 if n == 0 else float(binomtest(a_only, n, 0.5).pvalue)
+    return {"a_only": a_only, "b_only": b_only, "p_value": p}
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray, z: float = Z95) -> dict:
+    """Mean paired difference ``a - b`` with a normal-approximation interval and the paired
+    t-test p-value (the paper's mixed-perturbation comparison)."""
+    from scipy.stats import ttest_rel
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape or a.size == 0:
+        raise ValueError(f"paired samples must be non-empty and of equal shape, got {a.shape} and {b.shape}")
+    d = a - b
+    se = d.std(ddof=1) / math.sqrt(d.size) if d.size > 1 else float("nan")
+    p = float(ttest_rel(a, b).pvalue) if d.size > 1 and np.any(d != d[0]) else (1.0 if np.all(d == 0) else 0.0)
+    return {"diff": float(d.mean()), "ci_low": float(d.mean() - z * se), "ci_high": float(d.mean() + z * se), "p_value": p, "n": int(d.size)}

@@ -1,0 +1,169 @@
+"""The evaluation harness: paired, resumable sweeps with MLflow runs and Rerun recordings."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pytest
+
+from robustvla.eval import harness
+from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec, episode_seed
+from robustvla.eval.stats import mcnemar_exact, paired_difference, wilson_interval
+from robustvla.eval.sweep import SweepConfig, build_cells, load_sweep_config, results_table, run_sweep
+
+SMALL_ENV = {"resolution": 64, "n_action_steps": 5, "max_steps": 12}
+
+
+# ------------------------------------------------------------------ statistics (fast)
+def test_wilson_interval_known_values():
+    lo, hi = wilson_interval(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+    lo, hi = wilson_interval(50, 50)
+    assert hi == 1.0 and lo > 0.9
+
+
+def test_paired_tests():
+    a = np.array([1, 1, 1, 1, 1, 1, 1, 1, 0, 1], bool)
+    b = np.array([0, 0, 0, 0, 0, 0, 1, 1, 0, 1], bool)
+    m = mcnemar_exact(a, b)
+    assert (m["a_only"], m["b_only"]) == (6, 0) and m["p_value"] == pytest.approx(2 * 0.5**6)
+    d = paired_difference(a, b)
+    assert d["diff"] == pytest.approx(0.6) and d["ci_low"] < 0.6 < d["ci_high"] and d["p_value"] < 0.01
+    with pytest.raises(ValueError):
+        mcnemar_exact(a, b[:3])
+
+
+def test_episode_seeds_are_paired_and_distinct():
+    s = {episode_seed(0, "libero_spatial", t, i) for t in range(3) for i in range(50)}
+    assert len(s) == 150
+    c1 = Cell("expert", "v1", "libero_spatial", 0, "action/gaussian", episodes=3)
+    c2 = Cell("random", "v2", "libero_spatial", 0, "observation/shift", episodes=3)
+    assert [c1.episode(i) for i in range(3)] == [c2.episode(i) for i in range(3)]
+    assert c1.key != Cell("expert", "v2", "libero_spatial", 0, "action/gaussian", episodes=3).key
+    assert c1.key == Cell("expert", "v1", "libero_spatial", 0, "action/gaussian", episodes=9).key
+
+
+@pytest.mark.parametrize(
+    "config, message",
+    [
+        ({"policies": ["random"], "perturbations": ["action/nope"]}, "unknown perturbation"),
+        ({"policies": ["random"], "perturbations": ["action/gaussian:sigmaa=1"]}, "sigma"),
+        ({"policies": ["random"], "tasks": [42]}, "valid task ids"),
+        ({"policies": ["random"], "executor": "slurm"}, "valid: process, ray"),
+        ({"policies": ["random"], "epsiodes": 3}, "unknown sweep config keys"),
+        ({"policies": ["random"], "env": {"res": 3}}, "unknown env settings"),
+        ({"perturbations": ["clean"]}, "at least one entry in 'policies'"),
+    ],
+)
+def test_bad_config_fails_before_any_episode(config, message, tmp_path, monkeypatch):
+    monkeypatch.setattr(harness, "run_episode", lambda *a, **k: pytest.fail("an episode ran"))
+    with pytest.raises(ValueError, match=message):
+        run_sweep(SweepConfig.from_dict(config), root=tmp_path)
+
+
+def test_config_files(tmp_path):
+    y = tmp_path / "s.yaml"
+    y.write_text("policies: [random]\ntasks: [0, 1]\nperturbations: [clean, action/uniform]\nlevels: [0.1, 0.2]\nepisodes: 2\n")
+    cells = build_cells(load_sweep_config(y))
+    assert len(cells) == 2 * (1 + 2)
+    assert {c.perturbation for c in cells} == {"clean", "action/uniform@0.1", "action/uniform@0.2"}
+    t = tmp_path / "s.toml"
+    t.write_text('policies = ["random"]\nperturbations = ["all"]\n')
+    assert len(build_cells(load_sweep_config(t))) == 18
+    with pytest.raises(ValueError, match=".yaml, .yml or .toml"):
+        (tmp_path / "s.json").write_text("{}")
+        load_sweep_config(tmp_path / "s.json")
+
+
+def test_mixed_spec_draws_one_input_and_one_output_side():
+    from robustvla import perturbations as P
+
+    spec = PerturbationSpec("mixed")
+    pairs = {tuple(p.name for p in spec.build(s)) for s in range(40)}
+    assert len(pairs) > 5
+    for inp, out in pairs:
+        assert inp in P.INPUT_SIDE and out in P.OUTPUT_SIDE
+
+
+# ------------------------------------------------------------------ real simulator
+@pytest.mark.slow
+def test_expert_sweep_writes_runs_and_resumes_without_duplicates(tmp_path, mlflow_store, monkeypatch):
+    cfg = SweepConfig.from_dict({"policies": ["expert"], "tasks": [0], "perturbations": ["action/uniform"], "episodes": 2, "env": {"resolution": 64, "n_action_steps": 1}, "record_episodes": 1, "profile": "smoke"})
+    real = harness.run_episode
+    calls = []
+
+    def crash_on_second(*args, **kwargs):
+        calls.append(args[1])
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(harness, "run_episode", crash_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(cfg, root=tmp_path, progress=False)
+    (cell,) = build_cells(cfg)
+    folder = harness.cell_dir(cell, tmp_path)
+    first = folder / "episodes" / "00000.json"
+    assert first.exists() and not (folder / "episodes" / "00001.json").exists()
+    stamp = first.stat().st_mtime_ns
+    calls.clear()
+    monkeypatch.setattr(harness, "run_episode", lambda *a, **k: (calls.append(a[1]), real(*a, **k))[1])
+    df = run_sweep(cfg, root=tmp_path, progress=False)
+    assert calls == [1] and first.stat().st_mtime_ns == stamp
+    assert sorted(p.name for p in (folder / "episodes").glob("*.json")) == ["00000.json", "00001.json"]
+    row = df.iloc[0]
+    assert row.episodes_done == 2 and row.success_rate == 1.0 and row.ci_low < 1.0
+    runs = mlflow.search_runs(experiment_names=["robustvla/smoke/eval"], output_format="list")
+    assert len(runs) == 1 and runs[0].data.metrics["success_rate"] == 1.0
+    assert runs[0].data.params["perturbation"] == "action/uniform" and "version.mujoco" in runs[0].data.params
+    arts = {a.path for a in mlflow.MlflowClient().list_artifacts(runs[0].info.run_id)}
+    assert "episodes.csv" in arts and "rerun" in arts
+    # the recording holds the logged entities
+    rrd = next((folder / "recordings").glob("*.rrd"))
+    exe = Path(sys.executable).with_name("rerun")
+    subprocess.run([str(exe), "rrd", "verify", str(rrd)], check=True, capture_output=True)
+    printed = subprocess.run([str(exe), "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True).stdout
+    for entity in ("cameras/image/observed", "action/executed", "world/eef", "instruction", "events"):
+        assert entity in printed, entity
+    # running it again logs nothing new
+    run_sweep(cfg, root=tmp_path, progress=False)
+    assert len(mlflow.search_runs(experiment_names=["robustvla/smoke/eval"], output_format="list")) == 1
+
+
+@pytest.mark.slow
+def test_two_policies_meet_identical_perturbation_draws(spatial_env):
+    from robustvla import perturbations as P
+    from robustvla.envs import PerturbedEnv
+    from robustvla.eval.rollout import RandomPolicy, rollout
+
+    deltas = []
+    for policy_seed in (1, 2):
+        env = PerturbedEnv(spatial_env, [P.make("action/uniform")])
+        policy = RandomPolicy(env.action_space, chunk_size=5, scale=0.5, seed=policy_seed, reseed_per_episode=False)
+        res = rollout(env, policy, seed=7, init_state=0, max_steps=10, n_action_steps=5)
+        deltas.append(np.asarray(res.actions) - np.asarray(res.policy_actions))
+    assert not np.allclose(np.asarray(res.policy_actions)[:, 0], 0)
+    assert not np.allclose(deltas[0], 0)
+    np.testing.assert_allclose(deltas[0], deltas[1], atol=1e-6)
+
+
+@pytest.mark.slow
+def test_ray_executor_matches_process_executor(tmp_path):
+    cfg = {"policies": ["random"], "tasks": [0], "perturbations": ["action/gaussian"], "episodes": 2, "env": SMALL_ENV, "workers": 2, "record_episodes": 0}
+    by = {}
+    for executor in ("process", "ray"):
+        df = run_sweep(SweepConfig.from_dict({**cfg, "executor": executor}), root=tmp_path / executor, progress=False)
+        (cell,) = build_cells(SweepConfig.from_dict(cfg))
+        eps = harness.load_episodes(cell, tmp_path / executor)
+        by[executor] = [(e["index"], e["seed"], e["length"], e["success"], e["actions_digest"]) for e in eps]
+        assert df.iloc[0].episodes_done == 2
+    assert by["process"] == by["ray"]
+    import ray
+
+    ray.shutdown()
