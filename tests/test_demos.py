@@ -1,0 +1,157 @@
+"""Scripted demonstrations stored as LeRobotDatasets: round trip, resume, integrity, errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from robustvla.data import demos as D
+from robustvla.data import DatasetError, DemoConfig, generate_demos, libero_features, open_dataset, verify_dataset
+
+pytestmark = pytest.mark.slow
+
+
+def tiny_config(**kw) -> DemoConfig:
+    base = dict(suite="libero_spatial", tasks=(0,), episodes=2, resolution=64, fast_visuals=False, lite=True)
+    return DemoConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def two_episode_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("demos")
+    return generate_demos(tiny_config(), root=root, progress=False), root
+
+
+def test_two_episode_dataset_round_trips_through_lerobot(two_episode_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    path, _ = two_episode_dataset
+    manifest = verify_dataset(path)
+    assert len(manifest["episodes"]) == 2 and manifest["config"]["resolution"] == 64
+    ds = LeRobotDataset("robustvla/test", root=path)
+    assert ds.num_episodes == 2 and ds.fps == 20 and ds.num_frames == manifest["frames"]
+    item = ds[0]
+    assert item["observation.images.image"].shape == (3, 64, 64) and item["observation.images.image2"].shape == (3, 64, 64)
+    assert item["observation.images.image"].dtype.is_floating_point and 0 <= item["observation.images.image"].min() <= item["observation.images.image"].max() <= 1
+    assert item["observation.state"].shape == (8,) and item["action"].shape == (7,)
+    assert item["task"] == "pick up the black bowl between the plate and the ramekin and place it on the plate"
+    actions = np.stack([ds[i]["action"].numpy() for i in range(ds.num_frames)])
+    assert np.abs(actions).max() <= 1.0 and actions[:, 6].min() < 0 < actions[:, 6].max()  # gripper opens and closes
+    assert open_dataset(path).num_episodes == 2
+
+
+def test_complete_dataset_is_reused_never_overwritten(two_episode_dataset):
+    path, root = two_episode_dataset
+    stamp = (path / D.MANIFEST).stat().st_mtime_ns
+    assert generate_demos(tiny_config(), root=root, progress=False) == path
+    assert (path / D.MANIFEST).stat().st_mtime_ns == stamp
+    other = tiny_config(dart_sigma=0.3)
+    assert other.name == path.name  # same folder name, other settings
+    with pytest.raises(DatasetError, match="never overwritten"):
+        generate_demos(other, root=root, progress=False)
+
+
+def test_corrupt_and_partial_datasets_are_reported(two_episode_dataset, tmp_path):
+    path, _ = two_episode_dataset
+    copy = tmp_path / path.name
+    shutil.copytree(path, copy)
+    parquet = next((copy / "data").rglob("*.parquet"))
+    raw = bytearray(parquet.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    parquet.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="corrupt"):
+        open_dataset(copy)
+    partial = tmp_path / "x.building"
+    shutil.copytree(path, partial)
+    with pytest.raises(DatasetError, match="unfinished"):
+        open_dataset(partial)
+    (copy / D.MANIFEST).unlink()
+    shutil.rmtree(copy / "meta")
+    with pytest.raises(DatasetError, match="not a LeRobot dataset"):
+        open_dataset(copy)
+
+
+def test_interrupted_generation_resumes_without_duplicates(tmp_path, monkeypatch):
+    cfg = tiny_config(seed=5)
+    real = D.run_expert_episode
+    calls = []
+
+    def crash_on_second(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed")
+        return real(*a, **k)
+
+    monkeypatch.setattr(D, "run_expert_episode", crash_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        generate_demos(cfg, root=tmp_path, progress=False)
+    staged = sorted((tmp_path / f"{cfg.name}.staging" / "trajectories").glob("*.npz"))
+    assert len(staged) == 1 and not (tmp_path / cfg.name).exists()
+    monkeypatch.setattr(D, "run_expert_episode", real)
+    path = generate_demos(cfg, root=tmp_path, progress=False)
+    manifest = verify_dataset(path)
+    seeds = [e.split("seed")[1] for e in manifest["episodes"]]
+    assert len(seeds) == 2 == len(set(seeds)) and staged[0].stem in manifest["episodes"]
+    assert not (tmp_path / f"{cfg.name}.staging").exists()
+
+
+def test_rerendered_frame_equals_live_frame(spatial_env):
+    env = spatial_env
+    env.lite = True
+    try:
+        env.reset(seed=0, options={"init_state": 3})
+        states, live = [], []
+        for a in np.random.default_rng(0).uniform(-1, 1, (4, 7)):
+            states.append(env.get_sim_state())
+            live.append(env.render_cameras())
+            env.step(a)
+        frames = D.render_episode_frames(env, np.array(states))
+        for t in range(4):
+            np.testing.assert_array_equal(frames["image"][t], live[t]["image"])
+            np.testing.assert_array_equal(frames["image2"][t], live[t]["image2"])
+    finally:
+        env.lite = False
+
+
+def test_foreign_lerobot_dataset_of_the_same_schema_loads(tmp_path):
+    """The path a real LIBERO dataset in LeRobot format takes (no robustvla manifest)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "hub_like_libero"
+    ds = LeRobotDataset.create("someone/libero_like", fps=10, features=libero_features(32), root=root, use_videos=False)
+    for t in range(3):
+        ds.add_frame({"observation.images.image": np.zeros((32, 32, 3), np.uint8), "observation.images.image2": np.zeros((32, 32, 3), np.uint8),
+                      "observation.state": np.zeros(8, np.float32), "action": np.full(7, 0.1 * t, np.float32), "task": "put the bowl on the plate"})
+    ds.save_episode()
+    ds.finalize()
+    loaded = open_dataset(root)
+    assert loaded.num_frames == 3 and loaded[2]["task"] == "put the bowl on the plate"
+
+
+def test_dataset_missing_a_feature_fails_clearly(tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    feats = libero_features(32)
+    feats.pop("observation.state")
+    ds = LeRobotDataset.create("someone/no_state", fps=10, features=feats, root=tmp_path / "ns", use_videos=False)
+    ds.add_frame({"observation.images.image": np.zeros((32, 32, 3), np.uint8), "observation.images.image2": np.zeros((32, 32, 3), np.uint8), "action": np.zeros(7, np.float32), "task": "x"})
+    ds.save_episode()
+    ds.finalize()
+    with pytest.raises(ValueError, match="lacks features \\['observation.state'\\]"):
+        open_dataset(tmp_path / "ns")
+
+
+@pytest.mark.parametrize("kw, message", [(dict(tasks=(0, 99)), "valid task ids: 0..9"), (dict(resolution=8), "resolution"), (dict(suite="libero_x"), "valid suites")])
+def test_bad_settings_fail_before_work(kw, message):
+    with pytest.raises(ValueError, match=message):
+        tiny_config(**kw)
+
+
+def test_unwritable_data_dir_fails_clearly(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(DatasetError, match="cannot write datasets"):
+        generate_demos(tiny_config(), root=blocker / "demos", progress=False)
