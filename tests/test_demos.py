@@ -102,13 +102,16 @@ def test_rerendered_frame_equals_live_frame(spatial_env):
     env = spatial_env
     env.lite = True
     try:
-        env.reset(seed=0, options={"init_state": 3})
+        env.reset(seed=0)
+        layout = env.get_scene_layout()
         states, live = [], []
         for a in np.random.default_rng(0).uniform(-1, 1, (4, 7)):
             states.append(env.get_sim_state())
             live.append(env.render_cameras())
             env.step(a)
-        frames = D.render_episode_frames(env, np.array(states))
+        env.reset(seed=1)  # another placement of the fixtures, as a fresh env would have
+        assert not np.allclose(env.get_scene_layout()["body_pos"], layout["body_pos"])
+        frames = D.render_episode_frames(env, np.array(states), layout)
         for t in range(4):
             np.testing.assert_array_equal(frames["image"][t], live[t]["image"])
             np.testing.assert_array_equal(frames["image2"][t], live[t]["image2"])

@@ -147,9 +147,11 @@ def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None) -> dict
                 rng = np.random.default_rng(seed)
                 env.reset(seed=seed)
                 experts.perturb_start(env, rng, joint_noise=cfg.joint_noise, object_shift=cfg.object_shift)
+                layout = env.get_scene_layout()
                 traj = run_expert_episode(env, expert, rng, cfg)
                 attempt += 1
                 if traj is not None:
+                    traj.update(layout_body_pos=layout["body_pos"], layout_body_quat=layout["body_quat"])
                     _save_npz_atomic(_episode_path(staging, task, seed), task=task, seed=seed, instruction=env.instruction, **traj)
                     successes += 1
                 _write_json_atomic(attempts_file, {"attempts": attempt, "successes": successes})
@@ -175,8 +177,13 @@ def _write_json_atomic(path: Path, obj) -> None:
 
 
 # ------------------------------------------------------------------------ phase 2
-def render_episode_frames(env, sim_states: np.ndarray) -> dict[str, np.ndarray]:
-    """Re-render both cameras at each saved simulator state: {"image": (T,H,W,3), "image2": ...}."""
+def render_episode_frames(env, sim_states: np.ndarray, layout: dict | None = None) -> dict[str, np.ndarray]:
+    """Re-render both cameras at each saved simulator state: {"image": (T,H,W,3), "image2": ...}.
+
+    ``layout`` (:meth:`LiberoEnv.get_scene_layout` of the env that made the states) restores
+    the fixture placement first."""
+    if layout is not None:
+        env.set_scene_layout(layout)
     frames = {c: [] for c in env.cameras}
     for s in sim_states:
         env.set_sim_state(s)
@@ -208,7 +215,8 @@ def render_frames(cfg: DemoConfig, staging: Path, progress=None) -> list[Path]:
             try:
                 for p in todo:
                     traj = np.load(p)
-                    frames = render_episode_frames(env, traj["sim_states"])
+                    layout = {"body_pos": traj["layout_body_pos"], "body_quat": traj["layout_body_quat"]}
+                    frames = render_episode_frames(env, traj["sim_states"], layout)
                     _save_npz_atomic(staging / "frames" / p.name, **frames)
                     if progress is not None:
                         progress.update(1)

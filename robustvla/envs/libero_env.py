@@ -121,6 +121,7 @@ class LiberoEnv(gym.Env):
         fast_visuals: bool = False,
         max_episode_steps: int | None = None,
         settle_steps: int = SETTLE_STEPS,
+        bddl_file: str | None = None,
     ):
         super().__init__()
         check_task(suite, task)
@@ -143,7 +144,8 @@ class LiberoEnv(gym.Env):
         self.instruction = task_obj.language
         from libero.libero import get_libero_path
 
-        self.bddl_file = os.path.join(get_libero_path("bddl_files"), task_obj.problem_folder, task_obj.bddl_file)
+        # bddl_file: an alternative scene description for the task (e.g. with distractors added)
+        self.bddl_file = str(bddl_file) if bddl_file is not None else os.path.join(get_libero_path("bddl_files"), task_obj.problem_folder, task_obj.bddl_file)
         self._init_states = None
 
         image_space = spaces.Box(0, 255, (self.resolution, self.resolution, 3), np.uint8)
@@ -194,6 +196,9 @@ class LiberoEnv(gym.Env):
         import mujoco
 
         ctx = self.sim._render_context_offscreen
+        # robosuite makes an env's EGL context current only when creating it: with several envs
+        # in one process, rendering would otherwise draw through another env's context.
+        ctx.gl_ctx.make_current()
         on = 0 if self.lite else 1
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = on
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
@@ -249,6 +254,20 @@ class LiberoEnv(gym.Env):
     def set_sim_state(self, state: np.ndarray) -> None:
         """Restore a flattened MuJoCo state (forward kinematics included)."""
         self._rs.regenerate_obs_from_state(np.asarray(state))
+
+    def get_scene_layout(self) -> dict[str, np.ndarray]:
+        """Model-side placement the flattened state does not carry: every body's
+        ``body_pos``/``body_quat``. LIBERO re-places joint-less fixtures (stove, cabinet...)
+        at each reset, so re-rendering a saved state in another env needs this too."""
+        return {"body_pos": np.array(self.sim.model.body_pos), "body_quat": np.array(self.sim.model.body_quat)}
+
+    def set_scene_layout(self, layout: dict[str, np.ndarray]) -> None:
+        body_pos, body_quat = np.asarray(layout["body_pos"]), np.asarray(layout["body_quat"])
+        if body_pos.shape != self.sim.model.body_pos.shape:
+            raise ValueError(f"layout has {body_pos.shape[0]} bodies, this scene {self.sim.model.body_pos.shape[0]}")
+        self.sim.model.body_pos[:] = body_pos
+        self.sim.model.body_quat[:] = body_quat
+        self.sim.forward()
 
     def object_positions(self) -> dict[str, np.ndarray]:
         """World positions of the task's movable objects (for recordings and experts)."""
