@@ -1,5 +1,6 @@
 """Figure helpers in the paper's styles (matplotlib / seaborn)."""
 
 from robustvla.plots.frames import frame_strip
+from robustvla.plots.sweeps import noise_sweep_figure
 
-__all__ = ["frame_strip"]
+__all__ = ["frame_strip", "noise_sweep_figure"]

@@ -1,0 +1,52 @@
+"""Success rate against noise level (the paper's Fig. 3a), with Wilson 95% bands."""
+
+from __future__ import annotations
+
+import pandas as pd
+
+MODALITY_ORDER = ("action", "observation", "environment", "instruction")
+
+
+def noise_sweep_figure(df: pd.DataFrame, policies: list[str] | None = None, title: str | None = None, labels: dict | None = None):
+    """One panel per modality; one line per (policy, perturbation) over ``level``.
+
+    ``df`` is :func:`robustvla.eval.sweep.results_table` output (columns policy, name,
+    modality, level, success_rate, ci_low, ci_high); rows of several tasks are pooled by
+    averaging the success rate (and the interval bounds) per level. Level-0 / clean rows are
+    shared by every perturbation of a policy."""
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    labels = labels or {}
+    data = df[df["level"].notna() | (df["perturbation"] == "clean")].copy()
+    policies = policies or list(dict.fromkeys(data["policy"]))
+    modalities = [m for m in MODALITY_ORDER if m in set(data["modality"])]
+    if not modalities:
+        raise ValueError("the results hold no perturbation with a level: run a sweep with levels")
+    fig, axes = plt.subplots(1, len(modalities), figsize=(4.2 * len(modalities), 3.4), sharey=True, squeeze=False)
+    palette = sns.color_palette("colorblind", n_colors=max(3, len(policies)))
+    styles = ["-", "--", ":", "-."]
+    for ax, modality in zip(axes[0], modalities):
+        names = list(dict.fromkeys(data.loc[data["modality"] == modality, "name"]))
+        for pi, policy in enumerate(policies):
+            clean = data[(data["policy"] == policy) & (data["perturbation"] == "clean")]
+            for ni, name in enumerate(names):
+                rows = data[(data["policy"] == policy) & (data["name"] == name)]
+                if not clean.empty:
+                    rows = pd.concat([clean.assign(level=0.0, name=name), rows])
+                curve = rows.groupby("level", as_index=False)[["success_rate", "ci_low", "ci_high"]].mean().sort_values("level")
+                if curve.empty:
+                    continue
+                x = 100 * curve["level"]
+                ax.plot(x, 100 * curve["success_rate"], styles[ni % len(styles)], marker="o", ms=3, color=palette[pi], label=f"{labels.get(policy, policy)}: {name.split('/')[-1]}")
+                ax.fill_between(x, 100 * curve["ci_low"], 100 * curve["ci_high"], color=palette[pi], alpha=0.12, lw=0)
+        ax.set_title(modality.capitalize())
+        ax.set_xlabel("noise level (% of max)")
+        ax.set_ylim(-2, 102)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="lower left")
+    axes[0][0].set_ylabel("success rate (%)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
