@@ -113,6 +113,31 @@ def _cmd_reproduce(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from robustvla.profiles import get_profile
+    from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, train
+
+    prof = get_profile(args.profile)
+    pick = lambda value, default: default if value is None else value  # noqa: E731
+    targs = TrainArgs(
+        dataset=args.dataset, policy=args.policy, size=pick(args.size, prof.policy_size), method=args.method,
+        steps=pick(args.steps, prof.train_steps), batch_size=pick(args.batch_size, prof.batch_size), seed=args.seed, profile=prof.name,
+        chunk_size=pick(args.chunk_size, prof.chunk_size), n_action_steps=pick(args.n_action_steps, prof.n_action_steps),
+        normalization=args.normalization, **({"lr": args.lr} if args.lr is not None else {}),
+        **({"checkpoint_every": args.checkpoint_every} if args.checkpoint_every is not None else {}), run_name=args.run_name,
+    )
+    try:
+        res = train(targs, resume=not args.no_resume, force=args.force, progress=not args.no_progress, num_threads=args.num_threads, out_dir=args.out_dir)
+    except NonFiniteLossError as err:
+        print(f"robustvla train: stopped: {err}", file=sys.stderr)
+        return 3
+    if res.reused:
+        print(f"a finished run with these params exists: MLflow run {res.run_id} (use --force to train again)")
+    else:
+        print(f"MLflow run {res.run_id}: {len(res.losses)} steps, final loss {res.losses[-1]:.4f}, {res.steps_per_s:.2f} steps/s; checkpoint {res.checkpoint_dir}")
+    return 0
+
+
 def _cmd_view(args) -> int:
     target = Path(args.target)
     if target.exists():
@@ -207,6 +232,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--notebooks", nargs="*", default=None, help="only these (e.g. 00_quickstart)")
     p.add_argument("--reports-dir", type=Path, default=None, help="write reports here instead of reports/")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("train", help="train a policy from demonstrations (one MLflow run; resumes an unfinished one with the same params)")
+    p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE, help="sizes not given below come from it; MLflow experiment robustvla/<profile>/train")
+    p.add_argument("--policy", default="pi0", choices=["pi0"])
+    p.add_argument("--size", default=None, help="pi0 size (tiny, small, full, ...; default: the profile's)")
+    p.add_argument("--dataset", required=True, help="LeRobot dataset folder (robustvla demos) or hub repo id")
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--batch-size", type=int, default=None, help="global batch (split over accelerate processes)")
+    p.add_argument("--method", default="baseline", help="training objective (robustvla.robust.methods)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--chunk-size", type=int, default=None)
+    p.add_argument("--n-action-steps", type=int, default=None)
+    p.add_argument("--normalization", choices=["MEAN_STD", "QUANTILES"], default="MEAN_STD")
+    p.add_argument("--checkpoint-every", type=int, default=None)
+    p.add_argument("--num-threads", type=int, default=None, help="torch CPU threads (not a run param)")
+    p.add_argument("--run-name", default=None)
+    p.add_argument("--out-dir", type=Path, default=None, help="local checkpoint folder (default outputs/train/<run id>)")
+    p.add_argument("--force", action="store_true", help="train even if a finished run with these params exists")
+    p.add_argument("--no-resume", action="store_true", help="start a new run instead of resuming an unfinished one")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("view", help="open a Rerun recording: a .rrd file or an MLflow run id")
     p.add_argument("target")

@@ -35,6 +35,7 @@ import functools
 import io
 import math
 import os
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -158,6 +159,7 @@ class LiberoEnv(gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
         self._rs = self._build()
+        self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}  # this episode's, reset by reset()
         self.step_count = 0
         self.init_state_index: int | None = None
 
@@ -209,12 +211,14 @@ class LiberoEnv(gym.Env):
 
         Kinematics are brought up to date first (after ``mj_step`` they lag the integrated
         ``qpos``), so a frame re-rendered from a saved state equals the live frame."""
+        t0 = time.perf_counter()
         self.sim.forward()
         self._apply_render_flags()
         out = {}
         for key in self.cameras:
             img = self.sim.render(width=self.resolution, height=self.resolution, camera_name=CAMERAS[key])
             out[key] = np.ascontiguousarray(img[::-1, ::-1])
+        self.timers["render_seconds"] += time.perf_counter() - t0
         return out
 
     def agent_pos(self) -> np.ndarray:
@@ -319,6 +323,7 @@ class LiberoEnv(gym.Env):
         for _ in range(self.settle_steps):
             self._rs.step(NOOP_ACTION)
         self.step_count = 0
+        self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}
         info = {"success": False, "is_success": False, "rendered": True, "step": 0, "init_state": self.init_state_index}
         return self._observation(render=True), info
 
@@ -336,7 +341,9 @@ class LiberoEnv(gym.Env):
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (7,):
             raise ValueError(f"expected a 7-d action, got shape {action.shape}")
+        t0 = time.perf_counter()
         self._rs.step(np.clip(action, -1.0, 1.0))
+        self.timers["physics_seconds"] += time.perf_counter() - t0
         self.step_count += 1
         success = self.check_success()
         render = self.step_count % self.render_every == 0

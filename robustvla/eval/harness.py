@@ -121,6 +121,7 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
             if recording is not None:
                 recording.close()
         out.update(res.summary())
+        out.update(getattr(env.unwrapped, "timers", {}))
         out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
     except Exception as err:  # a simulator error ends the episode as a failure, never the sweep
         _CACHE.pop(("env", cell.suite, cell.task, cell.env), None)

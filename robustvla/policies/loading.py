@@ -1,0 +1,122 @@
+"""A trained policy as a chunk policy for :func:`robustvla.eval.rollout`: ``reset()`` and
+``select_chunk(obs) -> (H, 7)`` in the env's action units.
+
+``load_policy(x)``: ``x`` is a checkpoint folder (a ``pretrained_model`` folder, or a folder that
+holds one, e.g. ``.../last``) or an MLflow run id of a training run (its ``checkpoints/last``).
+``select_chunk`` turns the env observation (``pixels/image``, ``pixels/image2`` uint8 HxWx3,
+``agent_pos`` (8,), ``task`` str) into the dataset's feature names, runs the saved preprocessor
+(instruction embedding, normalisation), samples a chunk with seeded noise (the same seed and
+observations give the same actions) and unnormalises it with the saved postprocessor.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+# env observation key -> dataset feature (robustvla.data.features, lerobot's LIBERO names)
+CAMERA_TO_FEATURE = {"image": "observation.images.image", "image2": "observation.images.image2"}
+
+
+class PolicyRunner:
+    """Wraps a policy and its processors as a chunk policy (``reset`` / ``select_chunk``)."""
+
+    def __init__(self, policy, preprocessor, postprocessor, seed: int = 0, n_action_steps: int | None = None, num_inference_steps: int | None = None):
+        self.policy = policy.eval()
+        self.preprocessor, self.postprocessor = preprocessor, postprocessor
+        self.seed = seed
+        self.n_action_steps = n_action_steps or policy.config.n_action_steps
+        self.chunk_size = policy.config.chunk_size
+        self.num_inference_steps = num_inference_steps
+        self.image_features = list(policy.config.image_features)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.seed = seed
+        self.generator = torch.Generator().manual_seed(self.seed)
+
+    def observation_to_batch(self, obs: dict) -> dict:
+        if "pixels" not in obs:
+            raise ValueError("the observation has no images: build the env with render_every equal to the executed steps per query (n_action_steps)")
+        batch = {}
+        for cam, img in obs["pixels"].items():
+            key = CAMERA_TO_FEATURE.get(cam, f"observation.images.{cam}")
+            if key in self.image_features:
+                batch[key] = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).to(torch.float32).div_(255.0)
+        missing = [k for k in self.image_features if k not in batch]
+        if missing:
+            raise ValueError(f"the observation lacks cameras {missing} that the policy was trained on (it has {sorted(obs['pixels'])})")
+        batch["observation.state"] = torch.as_tensor(np.asarray(obs["agent_pos"], dtype=np.float32))
+        batch["task"] = obs.get("task", "")
+        return batch
+
+    @torch.no_grad()
+    def select_chunk(self, obs: dict) -> np.ndarray:
+        batch = self.preprocessor(self.observation_to_batch(obs))
+        cfg = self.policy.config
+        noise = torch.randn((1, cfg.chunk_size, cfg.max_action_dim), generator=self.generator).to(next(self.policy.parameters()).device)
+        kwargs = {"num_steps": self.num_inference_steps} if self.num_inference_steps else {}
+        actions = self.policy.predict_action_chunk(batch, noise=noise, **kwargs)
+        return self.postprocessor(actions)[0].cpu().numpy().astype(np.float32)
+
+
+def resolve_checkpoint(source: str | Path) -> Path:
+    """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id."""
+    path = Path(source)
+    if path.exists():
+        for cand in (path, path / "pretrained_model", path / "last" / "pretrained_model", path / "checkpoints" / "last" / "pretrained_model"):
+            if (cand / "config.json").exists() and (cand / "model.safetensors").exists():
+                return cand
+        raise FileNotFoundError(f"{path} holds no checkpoint (config.json + model.safetensors, or a pretrained_model/ folder)")
+    import re
+
+    if not re.fullmatch(r"[0-9a-f]{32}", str(source)):
+        raise FileNotFoundError(f"{source!r} is neither a checkpoint folder nor an MLflow run id")
+    import mlflow
+
+    from robustvla.track import setup_mlflow
+
+    setup_mlflow()
+    try:
+        mlflow.get_run(str(source))
+    except Exception as err:  # noqa: BLE001  mlflow raises store-specific errors
+        raise FileNotFoundError(f"{source!r} is neither a checkpoint folder nor an MLflow run id ({err})") from err
+    try:
+        return Path(mlflow.artifacts.download_artifacts(run_id=str(source), artifact_path="checkpoints/last/pretrained_model"))
+    except Exception as err:  # noqa: BLE001
+        raise FileNotFoundError(f"MLflow run {source} has no checkpoints/last/pretrained_model artifact") from err
+
+
+def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_action_steps: int | None = None) -> PolicyRunner:
+    """A trained policy from a checkpoint folder or an MLflow run id, ready for ``rollout``."""
+    from robustvla.policies.pi0 import RobustPI0Policy, load_pre_post_processors
+
+    from lerobot.configs import PreTrainedConfig
+
+    path = resolve_checkpoint(_strip_scheme(source))
+    cfg = PreTrainedConfig.from_pretrained(path)
+    cfg.device = torch.device(device).type if device is not None else "cpu"
+    policy = RobustPI0Policy.from_pretrained(path, config=cfg)
+    if device is not None:
+        policy.to(device)
+    pre, post = load_pre_post_processors(path, device=str(device or "cpu"))
+    return PolicyRunner(policy, pre, post, seed=seed, n_action_steps=n_action_steps)
+
+
+def _strip_scheme(source: str | Path) -> str | Path:
+    return source[len("mlflow:") :] if isinstance(source, str) and source.startswith("mlflow:") else source
+
+
+def policy_version(source: str | Path) -> str:
+    """Content hash of a checkpoint's weights and config (16 hex digits): evaluation results are
+    keyed by it, so results of different weights are never mixed."""
+    import hashlib
+
+    path = resolve_checkpoint(_strip_scheme(source))
+    h = hashlib.sha256()
+    for name in ("config.json", "model.safetensors"):
+        h.update((path / name).read_bytes())
+    return h.hexdigest()[:16]

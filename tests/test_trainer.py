@@ -1,0 +1,187 @@
+"""The trainer: reproducible, resumable, stops on NaN, data-parallel under accelerate (tiny sizes)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from robustvla.policies.fake_data import make_fake_dataset
+from robustvla.robust.data import InMemoryDemos, random_shift
+from robustvla.robust.methods import METHODS, register_method
+from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, train
+
+torch.set_num_threads(1)
+PROJECT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def fake_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "fake"
+    make_fake_dataset(path, episodes=4, length=24, resolution=64)
+    return path
+
+
+@pytest.fixture(scope="session")
+def mlflow_template(tmp_path_factory):
+    """An initialised sqlite store (creating one runs MLflow's migrations: ~10 s), copied per test."""
+    import mlflow
+
+    path = tmp_path_factory.mktemp("mlflow-template") / "mlflow.db"
+    mlflow.set_tracking_uri(f"sqlite:///{path}")
+    mlflow.search_experiments()
+    return path
+
+
+@pytest.fixture()
+def store(tmp_path, monkeypatch, mlflow_template):
+    import mlflow
+
+    db = tmp_path / "mlflow.db"
+    shutil.copy(mlflow_template, db)
+    uri = f"sqlite:///{db}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    mlflow.set_tracking_uri(uri)
+    return uri
+
+
+def _args(fake_path, **kw) -> TrainArgs:
+    base = dict(dataset=str(fake_path), size="tiny", steps=12, batch_size=8, checkpoint_every=4, log_every=2, warmup_steps=2, profile="smoke")
+    return TrainArgs(**{**base, **kw})
+
+
+def _weights(pretrained: Path) -> dict:
+    from safetensors.torch import load_file
+
+    return load_file(str(pretrained / "model.safetensors"))
+
+
+def test_chunks_pad_at_episode_ends_and_shift_is_seeded(fake_path):
+    from robustvla.data import open_dataset
+
+    demos = InMemoryDemos(open_dataset(fake_path), chunk_size=10, resolution=32)
+    assert len(demos) == 96 and demos.num_episodes == 4 and demos.images["observation.images.image"].shape == (96, 3, 32, 32)
+    b = demos.batch(torch.tensor([0, 20, 23, 24]))
+    assert b["action_is_pad"].sum(1).tolist() == [0, 6, 9, 0]  # episode 0 ends at frame 23
+    assert torch.equal(b["action"][1, 4:], b["action"][1, 3:4].expand(6, 7))  # padded steps repeat the last action
+    assert torch.equal(b["action"][3], demos.action[24:34])
+    imgs = demos.images["observation.images.image"][:4]
+    g1, g2 = torch.Generator().manual_seed(0), torch.Generator().manual_seed(0)
+    assert torch.equal(random_shift(imgs, 2, g1), random_shift(imgs, 2, g2)) and random_shift(imgs, 2, g1).shape == imgs.shape
+
+
+def test_same_seed_gives_same_loss_curve(fake_path, store, tmp_path):
+    import mlflow
+
+    args = _args(fake_path)
+    r1 = train(args, progress=False, out_dir=tmp_path / "a")
+    r2 = train(args, progress=False, force=True, out_dir=tmp_path / "b")
+    assert len(r1.losses) == 12 and r1.losses == r2.losses and r1.run_id != r2.run_id
+    w1, w2 = _weights(r1.checkpoint_dir), _weights(r2.checkpoint_dir)
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    assert train(dataclasses.replace(args, seed=1), progress=False, out_dir=tmp_path / "c").losses != r1.losses
+    again = train(args, progress=False)  # a finished run with these params: reused, nothing trained
+    assert again.reused and again.run_id == r2.run_id and again.losses == pytest.approx(r1.losses, rel=1e-6)
+    # the MLflow run: params, per-step loss curve, throughput, checkpoints every N steps and at the end
+    run = mlflow.get_run(r1.run_id)
+    assert run.info.status == "FINISHED" and run.data.params["train.size"] == "tiny" and run.info.experiment_id == mlflow.get_experiment_by_name("robustvla/smoke/train").experiment_id
+    assert "train/steps_per_s" in run.data.metrics and int(run.data.params["policy.total"]) > 0
+    hist = mlflow.MlflowClient().get_metric_history(r1.run_id, "train/loss")
+    assert sorted(m.step for m in hist) == list(range(1, 13))
+    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(r1.run_id, "checkpoints")]
+    assert arts == ["checkpoints/last", "checkpoints/step_0000004", "checkpoints/step_0000008", "checkpoints/step_0000012"]
+
+
+def test_kill_and_resume_reproduces_the_uninterrupted_run(fake_path, store, tmp_path):
+    import mlflow
+
+    args = _args(fake_path)
+    full = train(args, progress=False, out_dir=tmp_path / "full")
+
+    def crash(step, metrics):
+        if step == 6:
+            raise KeyboardInterrupt("simulated kill")
+
+    with pytest.raises(KeyboardInterrupt):
+        train(args, progress=False, force=True, callback=crash, out_dir=tmp_path / "crashed")
+    crashed = [r for r in mlflow.search_runs(search_all_experiments=True, output_format="list") if r.info.run_id != full.run_id]
+    assert len(crashed) == 1 and crashed[0].info.status in ("FAILED", "KILLED")
+    resumed = train(args, progress=False, force=True, out_dir=tmp_path / "crashed")
+    assert resumed.run_id == crashed[0].info.run_id and resumed.resumed_from == 4
+    assert resumed.losses == full.losses
+    w1, w2 = _weights(full.checkpoint_dir), _weights(resumed.checkpoint_dir)
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    assert mlflow.get_run(resumed.run_id).info.status == "FINISHED"
+
+
+@register_method("nan_at_step_6")
+@dataclasses.dataclass
+class _NaNAtStep6:
+    calls: int = 0
+
+    def objective(self, policy, batch, noise, time):
+        self.calls += 1
+        loss = METHODS["baseline"]().objective(policy, batch, noise, time)["loss"]
+        return {"loss": loss * float("nan") if self.calls >= 6 else loss}
+
+
+def test_nan_loss_stops_cleanly_keeping_the_last_good_checkpoint(fake_path, store, tmp_path):
+    import mlflow
+
+    from robustvla.policies import load_policy
+
+    with pytest.raises(NonFiniteLossError, match=r"loss is nan at step 6: training stopped before applying it; the last good checkpoint is step 4"):
+        train(_args(fake_path, method="nan_at_step_6"), progress=False, out_dir=tmp_path / "nan")
+    (run,) = mlflow.search_runs(search_all_experiments=True, output_format="list")
+    assert run.info.status == "FAILED"
+    runner = load_policy(run.info.run_id)
+    assert torch.isfinite(torch.cat([p.flatten() for p in runner.policy.parameters()])).all()
+    cfg = (Path(mlflow.artifacts.download_artifacts(run_id=run.info.run_id, artifact_path="checkpoints/last/pretrained_model")) / "train_config.json").read_text()
+    assert '"step": 4' in cfg
+
+
+def test_bad_method_size_or_dataset_fail_clearly(fake_path, store, tmp_path):
+    from robustvla.cli import main
+
+    with pytest.raises(ValueError, match="unknown training method 'robust'; valid methods: baseline"):
+        train(_args(fake_path, method="robust"), progress=False)
+    with pytest.raises(ValueError, match="unknown pi0 size 'huge'"):
+        train(_args(fake_path, size="huge"), progress=False)
+    bad = tmp_path / "noaction"
+    make_fake_dataset(bad, episodes=1, length=4, resolution=32, drop_features=("action",))
+    assert main(["train", "--profile", "smoke", "--dataset", str(bad), "--steps", "2"]) == 2
+
+
+def test_two_processes_under_accelerate_take_the_same_step_as_one(fake_path, store, tmp_path):
+    """``accelerate launch --multi_gpu --num_processes 2`` of the CLI on this CPU-only machine (a
+    MULTI_CPU gloo job; note ``--cpu`` would silently run a single process) vs one process on the
+    whole batch: the same loss curve and weights to 1e-6 (gradients all-reduced in another order)."""
+    import mlflow
+
+    two = tmp_path / "two.db"
+    shutil.copy(Path(store[len("sqlite:///") :]), two)
+    env = {**os.environ, "MLFLOW_TRACKING_URI": f"sqlite:///{two}", "OMP_NUM_THREADS": "1", "TQDM_DISABLE": "1"}
+    if torch.cuda.is_available():
+        pytest.skip("the CPU data-parallel check; on a GPU machine --multi_gpu would use the GPUs")
+    cmd = [str(Path(sys.executable).with_name("accelerate")), "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1", "--mixed_precision", "no",
+           "--dynamo_backend", "no", "-m", "robustvla.cli", "train", "--profile", "smoke", "--size", "tiny", "--dataset", str(fake_path),
+           "--steps", "3", "--batch-size", "8", "--checkpoint-every", "3", "--num-threads", "1", "--no-progress", "--out-dir", str(tmp_path / "two")]
+    proc = subprocess.run(cmd, env=env, cwd=PROJECT, capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    one = train(TrainArgs(dataset=str(fake_path), size="tiny", steps=3, batch_size=8, checkpoint_every=3, profile="smoke"), progress=False, out_dir=tmp_path / "one")
+
+    mlflow.set_tracking_uri(f"sqlite:///{two}")
+    (run,) = mlflow.search_runs(search_all_experiments=True, output_format="list")
+    assert run.info.status == "FINISHED" and run.data.tags["robustvla.world_size"] == "2"
+    losses = [m.value for m in sorted(mlflow.MlflowClient().get_metric_history(run.info.run_id, "train/loss"), key=lambda m: m.step)]
+    pretrained = Path(mlflow.artifacts.download_artifacts(run_id=run.info.run_id, artifact_path="checkpoints/last/pretrained_model", dst_path=str(tmp_path / "dl")))
+    mlflow.set_tracking_uri(store)
+    assert losses == pytest.approx(one.losses, abs=1e-6)
+    w2, w1 = _weights(pretrained), _weights(one.checkpoint_dir)
+    assert max((w2[k] - w1[k]).abs().max().item() for k in w1) < 1e-6
