@@ -44,7 +44,10 @@ class Profile:
     # --- evaluation ---
     episodes_per_cell: int = 50  # episodes per (policy, perturbation, task)
     quickstart_steps: int = 40  # length of the quick-start episode
-    levels: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)  # Fig. 3a noise levels
+    eval_max_steps: int | None = None  # None: the suite's LIBERO episode limit
+    levels: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)  # Fig. 3a noise levels (level 0 = the clean cell)
+    sweep_perturbations: tuple[str, ...] = ("action/gaussian", "observation/gaussian", "environment/external_force", "instruction/adversarial")
+    sweep_episodes: int = 10  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
     workers: int = 2
     extra: dict = field(default_factory=dict)
 
@@ -82,7 +85,10 @@ PROFILES: dict[str, Profile] = {
         batch_size=8,
         episodes_per_cell=1,
         quickstart_steps=10,
-        levels=(0.0, 1.0),
+        eval_max_steps=40,
+        levels=(1.0,),
+        sweep_perturbations=("action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),
+        sweep_episodes=1,
         workers=1,
     ),
     "cpu": Profile(
@@ -116,6 +122,7 @@ PROFILES: dict[str, Profile] = {
         n_action_steps=50,
         episodes_per_cell=50,
         quickstart_steps=100,
+        sweep_episodes=50,
         workers=8,
     ),
 }

@@ -1,0 +1,56 @@
+"""The resumable chain the notebooks stand on: demonstrations -> trained baseline -> evaluations.
+
+Each step is looked up by its parameters and computed only when missing (a finished dataset
+folder with its manifest, a finished MLflow training run), so ``robustvla reproduce`` resumes
+where it stopped and re-running a notebook reuses what exists.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from robustvla.profiles import Profile, get_profile
+
+
+def demo_config(profile: str | Profile):
+    """The demonstration dataset a profile trains on."""
+    from robustvla.data import DemoConfig
+
+    prof = get_profile(profile)
+    return DemoConfig(suite=prof.suite, tasks=prof.tasks, episodes=prof.demos_per_task, resolution=prof.resolution, fast_visuals=prof.fast_visuals, lite=prof.lite_render)
+
+
+def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """The profile's dataset folder, generated (inside an MLflow ``demos`` run) when missing."""
+    from robustvla.data import data_dir
+    from robustvla.data.cli_demos import run_demos
+    from robustvla.data.demos import verify_dataset
+
+    prof = get_profile(profile)
+    cfg = demo_config(prof)
+    root = Path(root) if root is not None else data_dir() / "demos"
+    path = root / cfg.name
+    if path.exists():
+        verify_dataset(path)
+        return path
+    return run_demos(cfg, root, profile=prof.name)
+
+
+def train_args(profile: str | Profile, dataset: str | Path, method: str = "baseline", steps: int | None = None, seed: int = 0):
+    from robustvla.robust.trainer import TrainArgs
+
+    prof = get_profile(profile)
+    return TrainArgs(
+        dataset=str(dataset), policy=prof.policy, size=prof.policy_size, method=method, steps=steps or prof.train_steps,
+        batch_size=prof.batch_size, seed=seed, profile=prof.name, chunk_size=prof.chunk_size, n_action_steps=prof.n_action_steps,
+        checkpoint_every=max(1, min(1000, (steps or prof.train_steps) // 4)),
+    )
+
+
+def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
+    """``mlflow:<run_id>`` of the profile's trained pi0 baseline (trained when missing)."""
+    from robustvla.robust.trainer import train
+
+    prof = get_profile(profile)
+    result = train(train_args(prof, demos(prof)), progress=progress)
+    return f"mlflow:{result.run_id}"
