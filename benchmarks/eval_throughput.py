@@ -1,0 +1,86 @@
+"""Evaluation throughput: episodes per hour for a 300-step episode with a small policy, with
+1 and 2 worker processes, and the share of time spent rendering, in physics and in the policy.
+
+The policy is an untrained ``small`` pi0 (same compute as a trained one; it never succeeds, so
+every episode runs its full length), saved to a temporary checkpoint and loaded by the
+workers through the same path as a trained one. Run from the repo root:
+
+    .venv/bin/python benchmarks/eval_throughput.py [--episodes 4] [--steps 300]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def make_checkpoint(folder: Path, size: str, resolution: int) -> Path:
+    from robustvla.data import libero_features
+    from robustvla.policies import make_pi0_pre_post_processors, make_policy
+    from lerobot.configs.types import FeatureType, PolicyFeature
+
+    feats = libero_features(resolution)
+    inputs = {k: PolicyFeature(type=FeatureType.VISUAL, shape=(3, resolution, resolution)) for k in ("observation.images.image", "observation.images.image2")}
+    inputs["observation.state"] = PolicyFeature(type=FeatureType.STATE, shape=(8,))
+    outputs = {"action": PolicyFeature(type=FeatureType.ACTION, shape=(7,))}
+    policy = make_policy(size, input_features=inputs, output_features=outputs)
+    stats = {"observation.state": {"mean": np.zeros(8), "std": np.ones(8)}, "action": {"mean": np.zeros(7), "std": np.ones(7) * 0.3}}
+    for k in ("observation.images.image", "observation.images.image2"):
+        stats[k] = {"mean": np.zeros((3, 1, 1)), "std": np.ones((3, 1, 1))}
+    pre, post = make_pi0_pre_post_processors(policy.config, stats)
+    policy.save_pretrained(folder)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    del feats
+    return folder
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--suite", default="libero_spatial")
+    ap.add_argument("--task", type=int, default=0)
+    ap.add_argument("--episodes", type=int, default=4, help="episodes per worker setting")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--size", default="small")
+    ap.add_argument("--resolution", type=int, default=128)
+    args = ap.parse_args()
+
+    from robustvla.eval.harness import run_cell
+    from robustvla.eval.specs import Cell, EnvSettings
+    from robustvla.eval.harness import load_episodes
+    from robustvla.policies import policy_version
+
+    tmp = Path(tempfile.mkdtemp(prefix="rvla-evalbench-"))
+    ckpt = make_checkpoint(tmp / "ckpt", args.size, args.resolution)
+    env = EnvSettings(resolution=args.resolution, lite=True, fast_visuals=True, n_action_steps=5, max_steps=args.steps)
+    rows = []
+    for workers in (1, 2):
+        cell = Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, "clean", episodes=args.episodes, base_seed=workers, env=env)
+        t0 = time.perf_counter()
+        run_cell(cell, tmp / f"results_w{workers}", workers=workers, log_mlflow=False, progress=False)
+        wall = time.perf_counter() - t0
+        eps = load_episodes(cell, tmp / f"results_w{workers}")
+        tot = {k: sum(e[k] for e in eps) for k in ("policy_seconds", "env_seconds", "physics_seconds", "render_seconds", "length")}
+        rows.append((workers, wall, eps, tot))
+    print(f"{args.suite} task {args.task}: {args.steps}-step episodes, {args.size} pi0 (untrained), {args.resolution} px, "
+          f"render at queries every 5 steps, lite + fast visuals; {platform.machine()}, {__import__('os').cpu_count()} CPUs")
+    print("episodes/h (wall) includes building the envs and loading the policy in each worker; (steady) is")
+    print("workers * 3600 / mean seconds per episode once running")
+    print(f"{'workers':>7} {'episodes':>8} {'wall s':>8} {'eps/h wall':>11} {'eps/h steady':>13} {'render':>7} {'physics':>8} {'policy':>7} {'other':>6}")
+    for workers, wall, eps, tot in rows:
+        busy = tot["policy_seconds"] + tot["env_seconds"]
+        other = max(tot["env_seconds"] - tot["physics_seconds"] - tot["render_seconds"], 0.0)
+        share = lambda x: f"{100 * x / busy:5.1f}%"  # noqa: E731
+        steady = workers * 3600 * len(eps) / busy
+        print(f"{workers:>7} {len(eps):>8} {wall:>8.1f} {3600 * len(eps) / wall:>11.1f} {steady:>13.1f} {share(tot['render_seconds']):>7} {share(tot['physics_seconds']):>8} {share(tot['policy_seconds']):>7} {share(other):>6}")
+    (w1, t1, e1, _), (w2, t2, e2, _) = rows
+    print(f"speed-up 2 workers / 1 worker (wall episodes per hour): {(len(e2) / t2) / (len(e1) / t1):.2f}x")
+
+
+if __name__ == "__main__":
+    main()
