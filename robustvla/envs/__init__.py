@@ -15,6 +15,7 @@ from robustvla.envs.libero_env import (
     suites,
     task_instruction,
 )
+from robustvla.envs.perturbed import PerturbedEnv
 
 
 def make(suite: str = "libero_spatial", task: int = 0, **kwargs) -> LiberoEnv:
@@ -23,4 +24,4 @@ def make(suite: str = "libero_spatial", task: int = 0, **kwargs) -> LiberoEnv:
     return LiberoEnv(suite=suite, task=task, **kwargs)
 
 
-__all__ = ["CAMERAS", "SUITE_MAX_STEPS", "LiberoEnv", "check_task", "init_states", "make", "num_tasks", "suites", "task_instruction"]
+__all__ = ["CAMERAS", "SUITE_MAX_STEPS", "LiberoEnv", "PerturbedEnv", "check_task", "init_states", "make", "num_tasks", "suites", "task_instruction"]
