@@ -129,7 +129,7 @@ def test_expert_sweep_writes_runs_and_resumes_without_duplicates(tmp_path, mlflo
     exe = Path(sys.executable).with_name("rerun")
     subprocess.run([str(exe), "rrd", "verify", str(rrd)], check=True, capture_output=True)
     printed = subprocess.run([str(exe), "rrd", "print", "--verbose", str(rrd)], capture_output=True, text=True).stdout
-    for entity in ("cameras/image/observed", "action/executed", "world/eef", "instruction", "events"):
+    for entity in ("cameras/image/observed", "cameras/image/rendered", "cameras/image2/observed", "action/policy", "action/executed", "world/eef", "world/eef_path", "world/objects", "instruction", "events"):
         assert entity in printed, entity
     # running it again logs nothing new
     run_sweep(cfg, root=tmp_path, progress=False)
@@ -167,3 +167,20 @@ def test_ray_executor_matches_process_executor(tmp_path):
     import ray
 
     ray.shutdown()
+
+
+def test_modality_summary_has_table1_shape():
+    import pandas as pd
+
+    from robustvla.eval.sweep import modality_summary
+
+    rows = []
+    for pol, base in (("pi0", 0.5), ("robustvla", 0.7)):
+        for t in (0, 1):
+            for pert, sr in (("clean", 0.9), ("action/gaussian", base), ("action/bias", base - 0.2), ("observation/shift", base + 0.1)):
+                rows.append({"policy": pol, "task": t, "perturbation": pert, "success_rate": sr})
+    table = modality_summary(pd.DataFrame(rows))
+    assert list(table.index) == ["clean", "action/gaussian", "action/bias", "observation/shift", "average action", "average observation", "average (all perturbations)"]
+    assert table.loc["average action", "pi0"] == pytest.approx(0.4)
+    assert table.loc["average (all perturbations)", "robustvla"] == pytest.approx((0.7 + 0.5 + 0.8) / 3)
+    assert table.loc["clean", "pi0"] == pytest.approx(0.9)

@@ -104,7 +104,7 @@ def rollout(
         action = queue.pop(0)
         planned.append(np.asarray(action))
         if recording is not None:
-            _record_step(recording, base, step, obs, action)
+            _record_step(recording, base, step, obs, info, action)
         t0 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         env_s += time.perf_counter() - t0
@@ -136,10 +136,11 @@ def _reset_policy(policy, seed: int | None) -> None:
     policy.reset(seed=seed) if accepts_seed else policy.reset()
 
 
-def _record_step(rec, base, step: int, obs: dict, action) -> None:
+def _record_step(rec, base, step: int, obs: dict, info: dict, action) -> None:
     rec.set_step(step, sim_time=step * 0.05)
     if "pixels" in obs:
-        rec.log_cameras(obs["pixels"], kind="observed")
+        rec.log_cameras(obs["pixels"], kind="observed")  # as the policy saw it (perturbed)
+        rec.log_cameras(info.get("pixels_clean", obs["pixels"]), kind="rendered")  # the clean render
     rec.log_action("policy", action)
     if "agent_pos" in obs:
         rec.log_eef(np.asarray(obs["agent_pos"])[:3])

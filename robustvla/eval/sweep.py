@@ -166,4 +166,27 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "load_sweep_config", "results_table", "run_sweep"]
+__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "load_sweep_config", "modality_summary", "results_table", "run_sweep"]
+
+
+def modality_summary(df: pd.DataFrame) -> pd.DataFrame:
+    """The paper's Table 1 shape: success rate per perturbation (rows) and policy (columns),
+    averaged over tasks, plus per-modality averages and the average over all perturbations
+    (clean excluded from the averages, as in the paper)."""
+    from robustvla import perturbations as P
+
+    if df.empty:
+        raise ValueError("no results to summarise")
+    per = df.groupby(["policy", "perturbation"], as_index=False)["success_rate"].mean()
+    table = per.pivot(index="perturbation", columns="policy", values="success_rate")
+    order = ["clean"] + [n for n in P.names() if n in table.index] + [n for n in table.index if n != "clean" and n not in P.names()]
+    table = table.reindex([o for o in order if o in table.index])
+    rows = [table]
+    perts = table.drop(index="clean", errors="ignore")
+    modality = perts.index.to_series().str.split("/").str[0]
+    for m in ("action", "observation", "environment", "instruction"):
+        if (modality == m).any():
+            rows.append(perts[modality == m].mean().to_frame(f"average {m}").T)
+    if len(perts):
+        rows.append(perts.mean().to_frame("average (all perturbations)").T)
+    return pd.concat(rows)
