@@ -312,6 +312,7 @@ def train(
         "data": {"frames": len(demos), "episodes": demos.num_episodes, "tasks": len(demos.tasks), "fingerprint": demos.fingerprint(), "resolution": demos.resolution},
         "policy": {"size": args.size, **policy.num_parameters(), "image_resolution": policy.config.image_resolution[0], "max_action_dim": policy.config.max_action_dim},
         **profile.to_params(),
+        **({"method": method.params()} if hasattr(method, "params") else {}),  # robust methods' hyperparameters
     }
     experiment = experiment_name(TRAIN_KIND, args.profile)
     losses: list[float] = []
@@ -344,6 +345,8 @@ def train(
             noise_gen.set_state(ts["noise_gen"])
             sampler.load_state_dict(ts["sampler"])
             losses, start_step = list(ts["losses"]), ts["step"]
+            if "method" in ts and hasattr(method, "load_state_dict"):
+                method.load_state_dict(ts["method"])
             resumed_from = start_step
         if main:
             import mlflow
@@ -366,6 +369,8 @@ def train(
             raw = {k: v[sl] for k, v in raw.items()}
             batch = preprocessor(raw)
             noise, flow_t = noise[sl].to(accelerator.device), flow_t[sl].to(accelerator.device)
+            if hasattr(method, "reseed"):  # robust methods: their per-sample draws derive from the noise generator
+                method.reseed(int(torch.randint(0, 2**62, (1,), generator=noise_gen)) + rank)
 
             # -- objective, backward, step
             losses_now = objective(batch, noise, flow_t)
@@ -403,7 +408,7 @@ def train(
                 if main:
                     _log_metrics(run_id, pending)
                     pending = []
-                    _save_checkpoint(work, step, args, policy, ema, preprocessor, postprocessor, optimizer, scheduler, data_gen, noise_gen, sampler, losses)
+                    _save_checkpoint(work, step, args, policy, ema, preprocessor, postprocessor, optimizer, scheduler, data_gen, noise_gen, sampler, losses, method)
                 accelerator.wait_for_everyone()
                 last_good = step
                 t_window, n_window = time.perf_counter(), 0
@@ -440,7 +445,7 @@ def _log_loss_curve(losses: list[float]) -> None:
         mlflow.log_artifact(str(path))
 
 
-def _save_checkpoint(work: Path, step: int, args: TrainArgs, policy, ema: EMA, pre, post, optimizer, scheduler, data_gen, noise_gen, sampler, losses) -> None:
+def _save_checkpoint(work: Path, step: int, args: TrainArgs, policy, ema: EMA, pre, post, optimizer, scheduler, data_gen, noise_gen, sampler, losses, method=None) -> None:
     """Write ``checkpoints/step_XXXXXXX/pretrained_model`` and ``checkpoints/last`` (MLflow artifacts)."""
     import mlflow
 
@@ -459,6 +464,8 @@ def _save_checkpoint(work: Path, step: int, args: TrainArgs, policy, ema: EMA, p
         "data_gen": data_gen.get_state(), "noise_gen": noise_gen.get_state(), "sampler": sampler.state_dict(), "losses": list(losses),
         "torch_rng": torch.get_rng_state(),
     }
+    if method is not None and hasattr(method, "state_dict"):  # e.g. the UCB balancer
+        state["method"] = method.state_dict()
     torch.save(state, tmp / "training_state.pt")
     shutil.rmtree(last, ignore_errors=True)
     os.replace(tmp, last)
