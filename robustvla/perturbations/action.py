@@ -60,10 +60,7 @@ class UniformActionNoise(ActionPerturbation):
 
     sigma: float = 0.04  # appendix A.1: "the value of sigma was set to 0.04"
     level_param: ClassVar[str] = "sigma"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"sigma": ACTION_RANGE * level}
+    level_scale: ClassVar[float] = ACTION_RANGE
 
     def _check(self):
         _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
@@ -84,10 +81,7 @@ class GaussianActionNoise(ActionPerturbation):
 
     sigma: float = 0.3  # appendix A.1: "the value of sigma was set to 0.3"
     level_param: ClassVar[str] = "sigma"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"sigma": ACTION_RANGE * level}
+    level_scale: ClassVar[float] = ACTION_RANGE
 
     def _check(self):
         _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
@@ -142,10 +136,6 @@ class RandomFlips(ActionPerturbation):
     p: float = 0.05  # appendix A.1: "the probability p was set to 0.05"
     level_param: ClassVar[str] = "p"
 
-    @classmethod
-    def level_to_params(cls, level):
-        return {"p": level}
-
     def _check(self):
         _require(0 <= self.p <= 1, f"{self.name}: p must be in [0, 1], got {self.p}")
 
@@ -171,10 +161,6 @@ class SuddenSpikes(ActionPerturbation):
     p: float = 0.05  # appendix A.1: "the probability p was set to 0.05"
     sigma: float = 1.0  # appendix A.1: "the spike magnitude sigma was set to 1"
     level_param: ClassVar[str] = "p"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"p": level}
 
     def _check(self):
         _require(0 <= self.p <= 1, f"{self.name}: p must be in [0, 1], got {self.p}")

@@ -51,6 +51,7 @@ class Perturbation:
     name: ClassVar[str] = ""
     modality: ClassVar[str] = ""
     level_param: ClassVar[str] = ""
+    level_scale: ClassVar[float] = 1.0  # main parameter at level 1 (default linear mapping)
     per: ClassVar[str] = "step"
 
     # set by make(); not parameters
@@ -75,8 +76,9 @@ class Perturbation:
 
     @classmethod
     def level_to_params(cls, level: float) -> dict[str, Any]:
-        """Parameters set by the unified severity ``level`` in [0, 1] (see the table)."""
-        raise NotImplementedError
+        """Parameters set by the unified severity ``level`` in [0, 1] (see the table); by default
+        the main parameter is ``level_scale * level``, overridden where the mapping is not linear."""
+        return {cls.level_param: cls.level_scale * level}
 
     def _check(self) -> None:
         """Validate parameters; raise ValueError on a bad value."""

@@ -131,10 +131,7 @@ class GaussianPixelNoise(ObservationPerturbation):
 
     sigma: float = 70.0  # appendix A.2: "the noise standard deviation sigma was set to 70"
     level_param: ClassVar[str] = "sigma"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"sigma": 255.0 * level}
+    level_scale: ClassVar[float] = 255.0
 
     def _check(self):
         _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
@@ -165,10 +162,6 @@ class DeadPixels(ObservationPerturbation):
 
     p: float = 0.1  # appendix A.2: "the corruption probability p was set to 0.1"
     level_param: ClassVar[str] = "p"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"p": level}
 
     def _check(self):
         _require(0 <= self.p <= 1, f"{self.name}: p must be in [0, 1], got {self.p}")
@@ -421,10 +414,7 @@ class ImageRotation(ObservationPerturbation):
     max_deg: float = 20.0  # appendix A.2: "sigma_theta was set to 20 degrees"
     per_episode: bool = False
     level_param: ClassVar[str] = "max_deg"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"max_deg": 180.0 * level}
+    level_scale: ClassVar[float] = 180.0
 
     def _check(self):
         _require(0 <= self.max_deg <= 180,
@@ -464,10 +454,6 @@ class ImageShift(ObservationPerturbation):
     max_frac: float = 0.15  # appendix A.2: "Delta_shift was set to 0.15"
     per_episode: bool = False
     level_param: ClassVar[str] = "max_frac"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"max_frac": level}
 
     def _check(self):
         _require(0 <= self.max_frac <= 1,
