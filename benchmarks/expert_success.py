@@ -107,12 +107,12 @@ def fmt_row(r: dict) -> str:
     return f"| {r['task']} | {r['instruction']} | {r['status']} | {k}/{n} | {100 * k / n:.0f}% | {mean_len:.0f} ({mean_len_ok:.0f}) | {sec:.1f} | {failed} |"
 
 
-def write_report(path: Path, rows: list[dict], args, started: float, done: bool) -> str:
+def write_report(path: Path, rows: list[dict], args, started: float, done: bool, prefix: str = "") -> str:
     cmd = " ".join(shlex.quote(a) for a in [".venv/bin/python", "benchmarks/expert_success.py", *sys.argv[1:]])
     eps = [e for r in rows for e in r["episodes"]]
     wall = time.time() - started
     lines = [
-        "# Scripted expert: success over seeded random LIBERO resets",
+        f"# {args.title}" if not prefix else f"## {args.title}",
         "",
         f"Command (from the repository root): `{cmd}`",
         "",
@@ -132,7 +132,7 @@ def write_report(path: Path, rows: list[dict], args, started: float, done: bool)
         sup = [r for r in srows if r["episodes"]]
         good = [r for r in sup if sum(e["success"] for e in r["episodes"]) >= 0.9 * len(r["episodes"])]
         lines += [
-            f"## {suite}",
+            f"{'###' if prefix else '##'} {suite}",
             "",
             f"{len(good)} of {len(srows)} tasks at >= 90% success ({len(sup)} supported).",
             "",
@@ -151,7 +151,7 @@ def write_report(path: Path, rows: list[dict], args, started: float, done: bool)
     text = "\n".join(lines)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(text)
+        path.write_text(prefix + text)
     return text
 
 
@@ -167,6 +167,8 @@ def main(argv=None) -> None:
     p.add_argument("--noise-dims", type=int, default=3, choices=[3, 6], help="noise on position (3) or pose (6) dims")
     p.add_argument("--max-steps", type=int, default=None)
     p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--append", action="store_true", help="add this run's section to --out instead of replacing it")
+    p.add_argument("--title", default="Scripted expert: success over seeded random LIBERO resets")
     args = p.parse_args(argv)
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -176,6 +178,7 @@ def main(argv=None) -> None:
     args.joint_noise = DEFAULT_JOINT_NOISE if args.joint_noise is None else args.joint_noise
     args.object_shift = DEFAULT_OBJECT_SHIFT if args.object_shift is None else args.object_shift
     started = time.time()
+    prefix = args.out.read_text().rstrip() + "\n\n" if args.append and args.out is not None and args.out.exists() else ""
     rows: list[dict] = []
     for suite in args.suite:
         for task in parse_tasks(args.tasks, num_tasks(suite)):
@@ -183,8 +186,8 @@ def main(argv=None) -> None:
             r = measure_task(suite, task, args)
             rows.append(r)
             print(fmt_row(r), f"[{time.time() - t0:.0f} s]", flush=True)
-            write_report(args.out, rows, args, started, done=False)
-    text = write_report(args.out, rows, args, started, done=True)
+            write_report(args.out, rows, args, started, done=False, prefix=prefix)
+    text = write_report(args.out, rows, args, started, done=True, prefix=prefix)
     print(text.split("Generation speed:")[-1].strip() if "Generation speed:" in text else "")
 
 

@@ -158,6 +158,18 @@ def obb_distance(points: np.ndarray, obbs) -> np.ndarray:
     return np.linalg.norm(np.maximum(np.abs(local) - h[None], 0.0), axis=-1)
 
 
+def obb_xy_distance(xy: np.ndarray, obbs) -> np.ndarray:
+    """Horizontal distances (n, k) from points ``xy`` (n, 2) to oriented boxes: each point is
+    taken at the height of each box's centre (exact for boxes that stand upright)."""
+    c, R, h = obbs
+    if not len(c):
+        return np.full((len(xy), 0), np.inf)
+    diff = np.zeros((len(xy), len(c), 3))
+    diff[..., :2] = xy[:, None, :] - c[None, :, :2]
+    local = np.einsum("kji,nkj->nki", R, diff)
+    return np.linalg.norm(np.maximum(np.abs(local) - h[None], 0.0), axis=-1)
+
+
 def rect_distance(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Distances (n, k) from points ``xy`` (n, 2) to axis-aligned rectangles ``[lo, hi]`` (k, 2)."""
     d = np.maximum(np.maximum(lo[None] - xy[:, None], xy[:, None] - hi[None]), 0.0)

@@ -65,14 +65,15 @@ FINGER_THICK = 0.027  # finger depth along the closing direction, pad face to ou
 HAND_HALF_LENGTH, HAND_HALF_WIDTH = 0.10, 0.032  # the hand above the fingers (m), measured
 HAND_ABOVE_SITE = 0.031  # the hand's lowest point is this far above the grip site (m), measured
 HAND_CLEARANCE = 0.01  # the hand stays this far above a container's rim (m)
+RIM_PREFERENCE = 0.005  # weight of the rim side preference against finger clearance (m)
 INSIDE_DEPTH = 0.025  # an inside grasp's grip site this far below the rim (m)
 INSIDE_PENALTY = 0.01  # inside grasps are chosen only when they leave this much more room (m)
 APPROACH_RADIUS = 0.07  # the open fingers' reach around the grip site, for path clearance (m)
 MAX_CENTER_GRASP_WIDTH = 0.068  # widest object grasped across its centre (m)
-HOVER = 0.08  # pre-grasp height of the fingertips above the object's top (m)
+HOVER = 0.05  # pre-grasp height of the grip site above the object's top (m)
 CARRY_CLEARANCE = 0.04  # held object's bottom above obstacles while carrying (m)
-KP_POS, KP_ROT = 2.0, 1.5
-WRIST_LIMIT = 2.6  # rad: keep the last joint this far inside its +-2.897 rad range  # proportional gains (per step, in action units per m / rad)
+KP_POS, KP_ROT = 2.0, 1.5  # proportional gains: action = KP * error / scale (error in m / rad)
+WRIST_LIMIT = 2.6  # rad: plan wrist yaws that keep joint 7 inside +-2.6 (its range is +-2.897)
 
 # Predicates the expert handles: a movable object placed on / in a target.
 PICK_PLACE_PREDICATES = ("on", "in")
@@ -210,7 +211,7 @@ def _wrap_half(phi: float) -> float:
 # ---------------------------------------------------------------------------- the expert
 @dataclass
 class _Grasp:
-    kind: str  # "center" or "rim"
+    kind: str  # "center" (across the object), "rim" (pinching a wall) or "inside" (opened in a bowl)
     direction: float  # world-xy angle (rad) of the closing direction
     offset: np.ndarray  # grasp point minus object reference point (xy, m), kept in the world frame
 
@@ -231,10 +232,8 @@ class Expert:
         rs = self.env.robosuite_env
         self.robot = rs.robots[0]
         m = self.env.sim.model._model
-        name = lambda kind, i: mujoco.mj_id2name(m, kind, i) or ""  # noqa: E731
         self._left = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in self.robot.gripper.important_geoms["left_finger"]])
         self._right = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in self.robot.gripper.important_geoms["right_finger"]])
-        self._robot_geoms = np.array([g for g in range(m.ngeom) if name(mujoco.mjtObj.mjOBJ_GEOM, g).startswith(("robot0_", "gripper0_"))])
         self._geoms = {n: G.collision_geoms(self.env, n) for n in list(rs.objects_dict) + list(rs.fixtures_dict)}
         self._base = np.array(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(self.robot.robot_model.root_body)])
         self.reset()
@@ -309,11 +308,19 @@ class Expert:
                 if w > min(MAX_CENTER_GRASP_WIDTH, width + 0.02):
                     continue
                 mid = u * (np.max(xy @ u) + np.min(xy @ u)) / 2 + v * (np.max(xy @ v) + np.min(xy @ v)) / 2
-                clear = self._finger_clearance(mid, u, z_tip, obstacles, sides=(-1, 1))
+                # boxes (elongated footprints) may also be pinched off their centre along their
+                # length, to keep the hand off a neighbour; round things only at the centre
+                along = float(np.ptp(xy @ v))
+                reach = max(0.0, along / 2 - FINGER_HALF_WIDTH - 0.008) if along > 1.3 * w else 0.0
                 turn = abs(_wrap_half(a - cur_dir))
-                score = min(clear, 0.03) - 0.05 * (w - width) - 0.002 * turn - 0.01 * self._failed_near(a, math.pi)
-                if score > best_score:
-                    best, best_score = _Grasp("center", float(a), mid - ref), score
+                for off in (0.0, -0.01, 0.01, -0.02, 0.02):
+                    if abs(off) > reach:
+                        continue
+                    center = mid + off * v
+                    clear = self._finger_clearance(center, u, z_tip, obstacles, sides=(-1, 1))
+                    score = min(clear, 0.03) - 0.05 * (w - width) - 0.002 * turn - 0.1 * abs(off) - 0.01 * self._failed_near(a, math.pi)
+                    if score > best_score:
+                        best, best_score = _Grasp("center", float(a), center - ref), score
             return best
         # rim grasp of a wide, round, open object: one finger inside, one outside the wall
         c = (lo[:2] + hi[:2]) / 2
@@ -322,8 +329,7 @@ class Expert:
             d = np.array([math.cos(th), math.sin(th)])
             wall = c + d * self._wall_radius(pts, c, d, hi[2])
             clear = self._finger_clearance(wall, d, z_tip, obstacles)
-            toward_robot = -d[0]  # the robot stands at -x: rims facing it are easier to reach
-            score = min(clear, 0.05) + 0.005 * toward_robot - 0.01 * self._failed_near(th, 2 * math.pi)
+            score = min(clear, 0.05) + RIM_PREFERENCE * self._rim_preference(d, c) - 0.01 * self._failed_near(th, 2 * math.pi)
             if score > best_score:
                 best, best_score = _Grasp("rim", float(th), wall - ref), score
         # inside grasp: closed fingers into the bowl, opened against its wall (where no rim side
@@ -336,6 +342,13 @@ class Expert:
             if score > best_score:
                 best, best_score = _Grasp("inside", float(th), c - ref), score
         return best
+
+    def _rim_preference(self, d: np.ndarray, c: np.ndarray) -> float:
+        """Preference in [-1, 1] for grasping a rim on side ``d`` of an object centred at ``c``:
+        the side facing the robot base (measured better than the side nearest the neutral
+        wrist yaw: 8/10 against 3/10 on libero_spatial task 6)."""
+        b = c - self._base[:2]
+        return float(-(d @ b) / (np.linalg.norm(b) + 1e-9))
 
     def _failed_near(self, direction: float, period: float) -> int:
         """How many failed grasps of this subgoal closed within 20 degrees of ``direction``."""
@@ -438,11 +451,12 @@ class Expert:
         for name in self._geoms:
             if name in exclude:
                 continue
-            lo, hi = G.geom_boxes(self.env, name)
-            if not len(lo):
+            obbs = G.object_obbs(self.env, name)
+            if not len(obbs[0]):
                 continue
-            near = (G.rect_distance(path, lo[:, :2], hi[:, :2]) < radius).any(axis=0)
+            near = (G.obb_xy_distance(path, obbs) < radius).any(axis=0)
             if near.any():
+                _lo, hi = G.geom_boxes(self.env, name)
                 top = max(top, float(hi[near, 2].max()))
         return top
 
@@ -490,7 +504,8 @@ class Expert:
 
         cands = [phi - math.pi, phi, phi + math.pi]
         ok = [c for c in cands if worst(c) <= WRIST_LIMIT]
-        return min(ok, key=lambda c: abs(c - cur)) if ok else min(cands, key=worst)
+        # the least turn; between half turns of about equal turn, the one with more wrist margin
+        return min(ok, key=lambda c: abs(c - cur) + 0.3 * worst(c)) if ok else min(cands, key=worst)
 
     def _hold(self) -> float:
         """Gripper command that holds the object: close, or open for an inside grasp."""
