@@ -123,7 +123,7 @@ def _cmd_train(args) -> int:
         dataset=args.dataset, policy=args.policy, size=pick(args.size, prof.policy_size), method=args.method,
         steps=pick(args.steps, prof.train_steps), batch_size=pick(args.batch_size, prof.batch_size), seed=args.seed, profile=prof.name,
         chunk_size=pick(args.chunk_size, prof.chunk_size), n_action_steps=pick(args.n_action_steps, prof.n_action_steps),
-        normalization=args.normalization, **({"lr": args.lr} if args.lr is not None else {}),
+        normalization=args.normalization, init_from=args.init_from, **({"lr": args.lr} if args.lr is not None else {}),
         **({"checkpoint_every": args.checkpoint_every} if args.checkpoint_every is not None else {}), run_name=args.run_name,
     )
     try:
@@ -243,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="baseline", help="training objective (robustvla.robust.methods)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--lr", type=float, default=None)
+    p.add_argument("--init-from", default=None, help="fine-tune: start from this checkpoint folder, MLflow run id or mlflow:<run id> (same size)")
     p.add_argument("--chunk-size", type=int, default=None)
     p.add_argument("--n-action-steps", type=int, default=None)
     p.add_argument("--normalization", choices=["MEAN_STD", "QUANTILES"], default="MEAN_STD")

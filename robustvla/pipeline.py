@@ -7,6 +7,7 @@ where it stopped and re-running a notebook reuses what exists.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 from robustvla.profiles import Profile, get_profile
@@ -36,15 +37,16 @@ def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
     return run_demos(cfg, root, profile=prof.name)
 
 
-def train_args(profile: str | Profile, dataset: str | Path, method: str = "baseline", steps: int | None = None, seed: int = 0):
+def train_args(profile: str | Profile, dataset: str | Path, method: str = "baseline", steps: int | None = None, seed: int = 0, **changes):
     from robustvla.robust.trainer import TrainArgs
 
     prof = get_profile(profile)
-    return TrainArgs(
+    args = TrainArgs(
         dataset=str(dataset), policy=prof.policy, size=prof.policy_size, method=method, steps=steps or prof.train_steps,
         batch_size=prof.batch_size, seed=seed, profile=prof.name, chunk_size=prof.chunk_size, n_action_steps=prof.n_action_steps,
         checkpoint_every=max(1, min(1000, (steps or prof.train_steps) // 4)),
     )
+    return dataclasses.replace(args, **changes)
 
 
 def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
@@ -54,3 +56,16 @@ def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     prof = get_profile(profile)
     result = train(train_args(prof, demos(prof)), progress=progress)
     return f"mlflow:{result.run_id}"
+
+
+def finetuned_policy(profile: str | Profile, method: str, progress: bool = True) -> str:
+    """``mlflow:<run_id>`` of the baseline fine-tuned for the profile's ``finetune_steps`` with
+    ``method`` (paper section 5.1: RobustVLA starts from the clean policy). ``method="baseline"``
+    is the matched control: the same extra steps of the clean objective, so every Table 1 row
+    compares policies that saw the same data and compute."""
+    from robustvla.robust.trainer import train
+
+    prof = get_profile(profile)
+    base = baseline_policy(prof, progress=progress)
+    args = train_args(prof, demos(prof), method=method, steps=prof.finetune_steps, init_from=base, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))
+    return f"mlflow:{train(args, progress=progress).run_id}"

@@ -49,6 +49,10 @@ class Profile:
     sweep_perturbations: tuple[str, ...] = ("action/gaussian", "observation/gaussian", "environment/external_force", "instruction/adversarial")
     sweep_episodes: int = 10  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
     workers: int = 2
+    # --- robust fine-tuning (Table 1): from the baseline, the same steps for every method ---
+    finetune_steps: int = 2_000
+    finetune_lr: float = 1e-4
+    table1_episodes: int = 5  # episodes per (task, perturbation) cell of Table 1 (grows: resumable)
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -90,6 +94,8 @@ PROFILES: dict[str, Profile] = {
         sweep_perturbations=("action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),
         sweep_episodes=1,
         workers=1,
+        finetune_steps=4,
+        table1_episodes=1,
     ),
     "cpu": Profile(
         name="cpu",
@@ -124,6 +130,9 @@ PROFILES: dict[str, Profile] = {
         quickstart_steps=100,
         sweep_episodes=50,
         workers=8,
+        finetune_steps=5_000,
+        finetune_lr=2.5e-5,
+        table1_episodes=50,
     ),
 }
 

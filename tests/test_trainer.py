@@ -185,3 +185,20 @@ def test_two_processes_under_accelerate_take_the_same_step_as_one(fake_path, sto
     assert losses == pytest.approx(one.losses, abs=1e-6)
     w2, w1 = _weights(pretrained), _weights(one.checkpoint_dir)
     assert max((w2[k] - w1[k]).abs().max().item() for k in w1) < 1e-6
+
+
+def test_init_from_starts_a_fine_tune_from_the_checkpoint(fake_path, store, tmp_path):
+    import mlflow
+
+    base = train(_args(fake_path, steps=4), progress=False, out_dir=tmp_path / "base")
+    # lr 1e-12: the fine-tune cannot move measurably, so its weights are the checkpoint's
+    tuned = train(_args(fake_path, steps=2, lr=1e-12, min_lr=1e-13, init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "ft")
+    w0, w1 = _weights(base.checkpoint_dir), _weights(tuned.checkpoint_dir)
+    assert all(torch.allclose(w0[k], w1[k], rtol=0, atol=1e-9) for k in w0)
+    fresh = train(_args(fake_path, steps=2, lr=1e-12, min_lr=1e-13), progress=False, out_dir=tmp_path / "fresh")
+    assert not all(torch.allclose(w0[k], v, rtol=0, atol=1e-3) for k, v in _weights(fresh.checkpoint_dir).items())
+    params = mlflow.get_run(tuned.run_id).data.params
+    assert params["train.init_from"] == f"mlflow:{base.run_id}" and len(params["init.version"]) == 16
+    assert "train.init_from" not in mlflow.get_run(base.run_id).data.params
+    with pytest.raises(ValueError, match="does not fit this policy"):
+        train(_args(fake_path, steps=2, size="tiny-vit", init_from=str(base.checkpoint_dir)), progress=False, out_dir=tmp_path / "bad")

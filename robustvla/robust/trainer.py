@@ -60,6 +60,7 @@ class TrainArgs:
     batch_size: int = 64  # global batch (split over processes)
     seed: int = 0
     profile: str = "cpu"  # names the MLflow experiment robustvla/<profile>/train
+    init_from: str | None = None  # fine-tune: a checkpoint folder, run id or mlflow:<run id> whose (EMA) weights start the run
     # policy
     chunk_size: int = 10  # H, actions per query (issue 4's reference: 10)
     n_action_steps: int = 5  # executed per query at evaluation
@@ -83,6 +84,8 @@ class TrainArgs:
     def identity(self) -> dict:
         d = dataclasses.asdict(self)
         d.pop("run_name")
+        if d["init_from"] is None:  # runs from scratch keep the params they had before fine-tuning existed
+            d.pop("init_from")
         return d
 
 
@@ -194,6 +197,28 @@ def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     return policy, pre, post
 
 
+def _load_init_weights(policy: nn.Module, source: str) -> dict:
+    """Load a trained checkpoint's weights into ``policy`` (fine-tuning, as the paper fine-tunes
+    RobustVLA from the clean policy). The sizes must match: every key, every shape. Returns the
+    source and its content hash (:func:`robustvla.policies.policy_version`) for the run's params."""
+    from safetensors.torch import load_file
+
+    from robustvla.policies.loading import _strip_scheme, policy_version, resolve_checkpoint
+
+    path = resolve_checkpoint(_strip_scheme(source))
+    state = load_file(str(path / "model.safetensors"))
+    own = policy.state_dict()
+    missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
+    shapes = [k for k in set(own) & set(state) if own[k].shape != state[k].shape]
+    if missing or unexpected or shapes:
+        raise ValueError(
+            f"init_from {source!r} does not fit this policy (different size?): {len(missing)} missing keys {missing[:3]}, "
+            f"{len(unexpected)} unexpected {unexpected[:3]}, {len(shapes)} with other shapes {sorted(shapes)[:3]}"
+        )
+    policy.load_state_dict(state, strict=True)
+    return {"source": str(source), "version": policy_version(path)}
+
+
 def _to_float(x) -> float:
     return float(x.detach()) if isinstance(x, torch.Tensor) else float(x)
 
@@ -217,7 +242,7 @@ def _find_runs(experiment: str, params: dict, statuses) -> list:
 
 
 @contextlib.contextmanager
-def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool):
+def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None):
     """(active run, 'new' | 'resumed' | 'finished')."""
     import mlflow
 
@@ -234,7 +259,7 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
         with mlflow.start_run(run_id=unfinished[0].info.run_id) as run:
             yield run, "resumed"
     else:
-        with start_run(experiment, params, kind=TRAIN_KIND, run_name=run_name) as run:
+        with start_run(experiment, params, kind=TRAIN_KIND, run_name=run_name, context=context) as run:
             yield run, "new"
 
 
@@ -297,6 +322,7 @@ def train(
     # ---- policy, processors, optimiser, schedule, EMA
     torch.manual_seed(args.seed)  # weight init
     policy, preprocessor, postprocessor = build_policy(args, demos, device=str(accelerator.device))
+    init = _load_init_weights(policy, args.init_from) if args.init_from else None
     policy.train()
     params = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(params, lr=args.lr, betas=tuple(args.betas), eps=args.eps, weight_decay=args.weight_decay)
@@ -311,14 +337,16 @@ def train(
         "train": args.identity(),
         "data": {"frames": len(demos), "episodes": demos.num_episodes, "tasks": len(demos.tasks), "fingerprint": demos.fingerprint(), "resolution": demos.resolution},
         "policy": {"size": args.size, **policy.num_parameters(), "image_resolution": policy.config.image_resolution[0], "max_action_dim": policy.config.max_action_dim},
-        **profile.to_params(),
+        **({"init": init} if init else {}),
         **({"method": method.params()} if hasattr(method, "params") else {}),  # robust methods' hyperparameters
     }
     experiment = experiment_name(TRAIN_KIND, args.profile)
     losses: list[float] = []
     start_step, resumed_from, run_id, sps = 0, None, None, 0.0
 
-    with (_open_run(experiment, run_params, args.run_name, resume, force) if main else contextlib.nullcontext((None, None))) as (run, state):
+    # the profile's other settings (evaluation sizes, ...) are logged but do not key the run:
+    # changing how a profile evaluates never retrains its policies
+    with (_open_run(experiment, run_params, args.run_name, resume, force, context=profile.to_params()) if main else contextlib.nullcontext((None, None))) as (run, state):
         status = [state, run.info.run_id if run is not None else None]
         broadcast_object_list(status)
         state, run_id = status

@@ -113,8 +113,11 @@ def start_run(
     run_name: str | None = None,
     nested: bool = False,
     tags: Mapping[str, str] | None = None,
+    context: Mapping[str, Any] | None = None,
 ) -> Iterator[mlflow.ActiveRun]:
-    """Start a run in ``experiment`` with ``params`` logged and the params-hash tag set.
+    """Start a run in ``experiment`` with ``params`` logged and the params-hash tag set;
+    ``context`` params are logged too but are not part of the hash (what a run was made under,
+    e.g. the profile's evaluation settings, that does not change what it computes).
 
     A run left by an exception is marked FAILED (so lookups never return it)."""
     setup_mlflow(experiment)
@@ -122,7 +125,7 @@ def start_run(
     if kind:
         all_tags[KIND_TAG] = kind
     with mlflow.start_run(run_name=run_name, nested=nested, tags=all_tags) as run:
-        flat = flatten_params(params)
+        flat = {**flatten_params(context or {}), **flatten_params(params)}
         items = list(flat.items())
         for i in range(0, len(items), 100):  # log_params takes at most 100 at once
             mlflow.log_params(dict(items[i : i + 100]))
