@@ -106,11 +106,12 @@ def build_cells(cfg: SweepConfig) -> list[Cell]:
     for p in perts:
         PerturbationSpec(p)
     versions = {p: policy_version(p) for p in cfg.policies}
+    # policies innermost: a sweep stopped part-way leaves every policy on the same cells (paired)
     return [
         Cell(policy=pol, policy_version=versions[pol], suite=cfg.suite, task=int(t), perturbation=p, episodes=cfg.episodes, base_seed=cfg.base_seed, env=env)
-        for pol in cfg.policies
         for p in perts
         for t in cfg.tasks
+        for pol in cfg.policies
     ]
 
 

@@ -2,5 +2,6 @@
 
 from robustvla.plots.frames import frame_strip
 from robustvla.plots.sweeps import noise_sweep_figure
+from robustvla.plots.table1 import table1_figure
 
-__all__ = ["frame_strip", "noise_sweep_figure"]
+__all__ = ["frame_strip", "noise_sweep_figure", "table1_figure"]

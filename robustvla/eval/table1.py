@@ -1,0 +1,105 @@
+"""The paper's Table 1 as a paired comparison: two policies under clean + the 17 perturbations.
+
+``table1_config(profile, policies)`` is the sweep (every policy on the same paired episodes:
+episode ``i`` of a (task, perturbation) cell has the same init state and perturbation draws for
+both). ``paired_table(root, cells, a, b)`` gives one row per perturbation with each policy's
+success rate over tasks and its Wilson 95% interval, the difference ``b - a`` and the exact
+McNemar test on the paired episodes, then per-modality rows and the row over all 17 (clean is
+left out of the averages, as in the paper). ``table1_markdown`` writes it as a report.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from robustvla.eval.stats import mcnemar_exact, wilson_interval
+from robustvla.eval.sweep import SweepConfig, episode_table
+
+MODALITIES = ("action", "observation", "environment", "instruction")
+
+
+def table1_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
+    """Clean + the 17 perturbations at their paper defaults, on the profile's tasks."""
+    from robustvla.profiles import get_profile
+
+    prof = get_profile(profile)
+    return SweepConfig.from_dict(
+        {
+            "policies": list(policies), "suite": prof.suite, "tasks": list(prof.tasks), "perturbations": ["all"],
+            "episodes": episodes or prof.table1_episodes,
+            "env": {"resolution": prof.resolution, "lite": prof.lite_render, "fast_visuals": prof.fast_visuals, "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps},
+            "workers": workers or prof.workers, "record_episodes": 0, "profile": prof.name,
+        }
+    )
+
+
+def _pair(eps: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """Episodes both policies finished, side by side (keyed by task and episode index)."""
+    key = ["task", "perturbation", "index"]
+    left = eps[eps.policy == a][key + ["success"]].rename(columns={"success": "a"})
+    right = eps[eps.policy == b][key + ["success"]].rename(columns={"success": "b"})
+    return left.merge(right, on=key, how="inner")
+
+
+def _row(label: str, modality: str, pairs: pd.DataFrame) -> dict:
+    n = len(pairs)
+    ka, kb = int(pairs.a.sum()), int(pairs.b.sum())
+    test = mcnemar_exact(pairs.a.to_numpy(bool), pairs.b.to_numpy(bool)) if n else {"a_only": 0, "b_only": 0, "p_value": float("nan")}
+    (alo, ahi), (blo, bhi) = wilson_interval(ka, n), wilson_interval(kb, n)
+    return {
+        "perturbation": label, "modality": modality, "episodes": n,
+        "a_rate": ka / n if n else float("nan"), "a_low": alo, "a_high": ahi,
+        "b_rate": kb / n if n else float("nan"), "b_low": blo, "b_high": bhi,
+        "difference": (kb - ka) / n if n else float("nan"),
+        "a_only": test["a_only"], "b_only": test["b_only"], "mcnemar_p": test["p_value"],
+    }
+
+
+def paired_table(root: Path, cells, a: str, b: str) -> pd.DataFrame:
+    """Rows: clean, each perturbation, ``average <modality>``, ``all 17 perturbations``.
+
+    Rates pool the paired episodes over tasks (equal episodes per task, so this is the task
+    average); an average row pools every episode of its perturbations, and its McNemar test is
+    over all of them."""
+    from robustvla import perturbations as P
+
+    eps = episode_table(root, cells)
+    if eps.empty:
+        raise ValueError("no finished episodes in these cells")
+    pairs = _pair(eps, a, b)
+    if pairs.empty:
+        raise ValueError(f"no episode was finished by both {a} and {b}")
+    order = ["clean"] + [n for n in P.names() if n in set(pairs.perturbation)]
+    rows = [_row(p, "clean" if p == "clean" else p.split("/")[0], pairs[pairs.perturbation == p]) for p in order]
+    perturbed = pairs[pairs.perturbation != "clean"]
+    modality = perturbed.perturbation.str.split("/").str[0]
+    for m in MODALITIES:
+        if (modality == m).any():
+            rows.append(_row(f"average {m}", m, perturbed[modality == m]))
+    if len(perturbed):
+        rows.append(_row(f"all {perturbed.perturbation.nunique()} perturbations", "all", perturbed))
+    return pd.DataFrame(rows)
+
+
+def _fmt_rate(rate: float, lo: float, hi: float) -> str:
+    return "-" if np.isnan(rate) else f"{100 * rate:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+
+
+def table1_markdown(table: pd.DataFrame, a_label: str, b_label: str) -> str:
+    """The table as markdown: rates with Wilson 95% intervals, difference, McNemar."""
+    head = f"| perturbation | episodes | {a_label} | {b_label} | {b_label} - {a_label} | discordant ({a_label} only / {b_label} only) | McNemar p |"
+    lines = [head, "|---|---|---|---|---|---|---|"]
+    for r in table.itertuples():
+        bold = r.perturbation.startswith(("average", "all "))
+        name = f"**{r.perturbation}**" if bold else r.perturbation
+        lines.append(
+            f"| {name} | {r.episodes} | {_fmt_rate(r.a_rate, r.a_low, r.a_high)} | {_fmt_rate(r.b_rate, r.b_low, r.b_high)} | "
+            f"{100 * r.difference:+.0f} pts | {r.a_only} / {r.b_only} | {r.mcnemar_p:.3g} |"
+        )
+    return "\n".join(lines)
+
+
+__all__ = ["paired_table", "table1_config", "table1_markdown"]

@@ -1,0 +1,56 @@
+"""Table 1's paired comparison: rates, intervals, McNemar and averages from stored episodes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from robustvla.eval.harness import cell_dir
+from robustvla.eval.specs import Cell
+from robustvla.eval.stats import mcnemar_exact
+from robustvla.eval.table1 import paired_table, table1_config, table1_markdown
+
+
+def _store(root, policy, perturbation, task, outcomes):
+    cell = Cell(policy=policy, policy_version="v" + policy, suite="libero_spatial", task=task, perturbation=perturbation, episodes=len(outcomes))
+    folder = cell_dir(cell, root) / "episodes"
+    folder.mkdir(parents=True)
+    (folder.parent / "cell.json").write_text(json.dumps({"policy": policy}))
+    for i, ok in enumerate(outcomes):
+        (folder / f"{i:05d}.json").write_text(json.dumps({"index": i, "init_state": i, "seed": i, "success": bool(ok), "length": 10, "failure_reason": None}))
+    return cell
+
+
+def test_paired_table_pools_tasks_and_tests_paired_episodes(tmp_path):
+    a_out = {("clean", 0): [1, 1, 1, 1], ("clean", 1): [1, 1, 1, 0], ("action/gaussian", 0): [0, 0, 1, 1], ("action/gaussian", 1): [0, 0, 0, 1],
+             ("observation/shift", 0): [1, 0, 0, 0], ("observation/shift", 1): [1, 1, 0, 0]}
+    b_out = {("clean", 0): [1, 1, 1, 1], ("clean", 1): [1, 1, 1, 1], ("action/gaussian", 0): [1, 1, 1, 1], ("action/gaussian", 1): [1, 1, 0, 1],
+             ("observation/shift", 0): [1, 0, 0, 0], ("observation/shift", 1): [1, 1, 0, 0]}
+    cells = [_store(tmp_path, pol, p, t, outs[(p, t)]) for pol, outs in (("A", a_out), ("B", b_out)) for (p, t) in outs]
+    cells.append(_store(tmp_path, "B", "instruction/lexical", 0, [1, 1]))  # only one policy ran it: not paired, left out
+    table = paired_table(tmp_path, cells, "A", "B").set_index("perturbation")
+    assert list(table.index) == ["clean", "action/gaussian", "observation/shift", "average action", "average observation", "all 2 perturbations"]
+    g = table.loc["action/gaussian"]
+    assert g.episodes == 8 and g.a_rate == 3 / 8 and g.b_rate == 7 / 8 and g.difference == 0.5
+    assert (g.a_only, g.b_only) == (0, 4) and g.mcnemar_p == pytest.approx(0.125)
+    assert g.a_low < g.a_rate < g.a_high
+    allp = table.loc["all 2 perturbations"]
+    assert allp.episodes == 16 and (allp.a_only, allp.b_only) == (0, 4) and allp.a_rate == 6 / 16
+    assert table.loc["observation/shift"].mcnemar_p == 1.0 and table.loc["observation/shift"].difference == 0
+    md = table1_markdown(table.reset_index(), "pi0", "RobustVLA")
+    assert "| action/gaussian | 8 | 38% [" in md and "+50 pts | 0 / 4 | 0.125 |" in md and "**all 2 perturbations**" in md
+    with pytest.raises(ValueError, match="no episode was finished by both"):
+        paired_table(tmp_path, [c for c in cells if c.policy == "B"] + [cells[0]], "A", "C")
+
+
+def test_mcnemar_matches_the_binomial_by_hand():
+    assert mcnemar_exact([1, 1, 1, 0], [0, 0, 0, 0])["p_value"] == pytest.approx(0.25)  # 3 discordant, one side: 2 * 0.5^3
+
+
+def test_table1_config_covers_clean_and_the_17():
+    from robustvla.eval.sweep import expand_perturbations
+
+    cfg = table1_config("smoke", ["random", "expert"])
+    assert cfg.tasks == [0] and cfg.episodes == 1 and cfg.record_episodes == 0
+    assert len(expand_perturbations(cfg.perturbations, cfg.levels)) == 18
