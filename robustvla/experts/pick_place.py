@@ -71,6 +71,11 @@ INSIDE_PENALTY = 0.01  # inside grasps are chosen only when they leave this much
 APPROACH_RADIUS = 0.07  # the open fingers' reach around the grip site, for path clearance (m)
 MAX_CENTER_GRASP_WIDTH = 0.068  # widest object grasped across its centre (m)
 HOVER = 0.05  # pre-grasp height of the grip site above the object's top (m)
+REACH_XY = 0.74  # grasp points farther than this from the robot base (horizontally) are penalised (m):
+# at grasp height the hand stalled 0.77-0.82 m out (libero_spatial task 6, seeds 19 and 23)
+CARRY_STALL_STEPS = 20  # carry steps without 5 mm of progress before placing short of the target's centre
+CARRY_STALL_TOLERANCE = 0.045  # ... when the held object is this close to it (m)
+APPROACH_STALL_STEPS = 25  # approach steps without 5 mm of progress towards the hover point before the grasp is re-planned (out of reach)
 CARRY_CLEARANCE = 0.04  # held object's bottom above obstacles while carrying (m)
 KP_POS, KP_ROT = 2.0, 1.5  # proportional gains: action = KP * error / scale (error in m / rad)
 WRIST_LIMIT = 2.6  # rad: plan wrist yaws that keep joint 7 inside +-2.6 (its range is +-2.897)
@@ -256,6 +261,8 @@ class Expert:
         self.hold: dict | None = None
         self.release_z = None
         self._zhist: list[float] = []
+        self._best_xy, self._best_t = np.inf, 0
+        self.place_tolerance = 0.0  # > 0: a stalled carry places the object this far off the target (m)
 
     def _skip_satisfied(self) -> None:
         while self.index < len(self.subgoals) and self._satisfied(self.subgoals[self.index]):
@@ -318,7 +325,7 @@ class Expert:
                         continue
                     center = mid + off * v
                     clear = self._finger_clearance(center, u, z_tip, obstacles, sides=(-1, 1))
-                    score = min(clear, 0.03) - 0.05 * (w - width) - 0.002 * turn - 0.1 * abs(off) - 0.01 * self._failed_near(a, math.pi)
+                    score = min(clear, 0.03) - 0.05 * (w - width) - 0.002 * turn - 0.1 * abs(off) - 0.01 * self._failed_near(a, math.pi) - self._reach_penalty(center)
                     if score > best_score:
                         best, best_score = _Grasp("center", float(a), center - ref), score
             return best
@@ -329,7 +336,7 @@ class Expert:
             d = np.array([math.cos(th), math.sin(th)])
             wall = c + d * self._wall_radius(pts, c, d, hi[2])
             clear = self._finger_clearance(wall, d, z_tip, obstacles)
-            score = min(clear, 0.05) + RIM_PREFERENCE * self._rim_preference(d, c) - 0.01 * self._failed_near(th, 2 * math.pi)
+            score = min(clear, 0.05) + RIM_PREFERENCE * self._rim_preference(d, c) - 0.01 * self._failed_near(th, 2 * math.pi) - self._reach_penalty(wall)
             if score > best_score:
                 best, best_score = _Grasp("rim", float(th), wall - ref), score
         # inside grasp: closed fingers into the bowl, opened against its wall (where no rim side
@@ -338,7 +345,7 @@ class Expert:
         for th in np.deg2rad(np.arange(0, 180, 15)):
             d = np.array([math.cos(th), math.sin(th)])
             clear = self._finger_clearance(c, d, z_tip, obstacles, sides=())
-            score = min(clear, 0.05) - INSIDE_PENALTY - 0.01 * self._failed_near(th, math.pi)
+            score = min(clear, 0.05) - INSIDE_PENALTY - 0.01 * self._failed_near(th, math.pi) - self._reach_penalty(c)
             if score > best_score:
                 best, best_score = _Grasp("inside", float(th), c - ref), score
         return best
@@ -349,6 +356,10 @@ class Expert:
         wrist yaw: 8/10 against 3/10 on libero_spatial task 6)."""
         b = c - self._base[:2]
         return float(-(d @ b) / (np.linalg.norm(b) + 1e-9))
+
+    def _reach_penalty(self, xy: np.ndarray) -> float:
+        """Score penalty (m) of a grip point beyond :data:`REACH_XY` from the robot base."""
+        return max(0.0, float(np.linalg.norm(np.asarray(xy)[:2] - self._base[:2])) - REACH_XY)
 
     def _failed_near(self, direction: float, period: float) -> int:
         """How many failed grasps of this subgoal closed within 20 degrees of ``direction``."""
@@ -521,6 +532,7 @@ class Expert:
     def _go(self, phase: str) -> None:
         self.phase, self.phase_t = phase, 0
         self._zhist = []
+        self._best_xy, self._best_t = np.inf, 0
 
     def act(self) -> np.ndarray:
         """The clean action for the current sim state (re-reads the state every call)."""
@@ -552,6 +564,14 @@ class Expert:
                     target = np.array([pos[0], pos[1], hover[2]])  # rise before moving over
                 else:
                     target = hover
+                err = float(np.linalg.norm(hover - pos))
+                if err < self._best_xy - 0.005:
+                    self._best_xy, self._best_t = err, self.phase_t
+                elif self.phase_t - self._best_t > APPROACH_STALL_STEPS and (xy_err > 0.012 or abs(pos[2] - hover[2]) > 0.03):
+                    # the hand cannot get over the grasp point (beyond the arm's reach, or
+                    # blocked): another closing direction
+                    self._fail(sg)
+                    return self._servo(pos, self.phi, self._free())
                 yaw_err = abs(_wrap(self._phi(R) - self.phi))
                 ready = self._gap() < 0.015 if self._free() == GRIP_CLOSE else True
                 if xy_err < 0.012 and abs(pos[2] - hover[2]) < 0.03 and yaw_err < 0.12 and ready:
@@ -602,13 +622,20 @@ class Expert:
                 return self._servo(target, self.phi, self._hold(), vmax=0.8)
             if phase == "carry":
                 target = np.array([pos[0] + obj_err[0], pos[1] + obj_err[1], carry_z])
-                if np.linalg.norm(obj_err) < 0.01:
+                err = float(np.linalg.norm(obj_err))
+                if err < self._best_xy - 0.005:
+                    self._best_xy, self._best_t = err, self.phase_t
+                elif self.phase_t - self._best_t > CARRY_STALL_STEPS and err < CARRY_STALL_TOLERANCE:
+                    # the arm cannot carry it the last centimetres (edge of its reach): place
+                    # it where it is, off the target's centre but still over it
+                    self.place_tolerance = CARRY_STALL_TOLERANCE
+                if err < max(0.01, self.place_tolerance):
                     self._go("lower")
                 return self._servo(target, self.phi, self._hold())
             # lower: keep the object over the target while going down (the hand stays above
             # the rim of a container: it is wider than most); release on arrival, on contact
             # with the target, or when the way down is blocked
-            if np.linalg.norm(obj_err) > 0.03:
+            if np.linalg.norm(obj_err) > max(0.03, self.place_tolerance):
                 self._go("carry")
             z_goal = pos[2] + (place_bottom - bottom)
             rim = self._container_rim(sg)
@@ -619,7 +646,7 @@ class Expert:
             touching = owner is not None and G.contacts_between(self.env, self._geoms[sg.obj], self._geoms[owner]) > 0
             stalled = self._stall_ref(pos[2]) and self.phase_t > 12
             arrived = bottom - place_bottom < 0.006 or pos[2] - z_goal < 0.006
-            if (arrived or touching or stalled) and np.linalg.norm(obj_err) < 0.015:
+            if (arrived or touching or stalled) and np.linalg.norm(obj_err) < max(0.015, self.place_tolerance):
                 self.release_z = pos[2]
                 self._go("release")
             return self._servo(target, self.phi, self._hold(), vmax=0.5)
