@@ -195,7 +195,7 @@ def test_init_from_starts_a_fine_tune_from_the_checkpoint(fake_path, store, tmp_
     tuned = train(_args(fake_path, steps=2, lr=1e-12, min_lr=1e-13, init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "ft")
     w0, w1 = _weights(base.checkpoint_dir), _weights(tuned.checkpoint_dir)
     assert all(torch.allclose(w0[k], w1[k], rtol=0, atol=1e-9) for k in w0)
-    fresh = train(_args(fake_path, steps=2, lr=1e-12, min_lr=1e-13), progress=False, out_dir=tmp_path / "fresh")
+    fresh = train(_args(fake_path, steps=2, lr=1e-12, min_lr=1e-13, seed=1), progress=False, out_dir=tmp_path / "fresh")  # seed 0 would share base's init
     assert not all(torch.allclose(w0[k], v, rtol=0, atol=1e-3) for k, v in _weights(fresh.checkpoint_dir).items())
     params = mlflow.get_run(tuned.run_id).data.params
     assert params["train.init_from"] == f"mlflow:{base.run_id}" and len(params["init.version"]) == 16

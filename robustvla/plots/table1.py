@@ -19,7 +19,7 @@ def table1_figure(table: pd.DataFrame, a_label: str, b_label: str, title: str | 
     h = 0.38
     for off, key, label, color in ((h / 2, "a", a_label, colors[0]), (-h / 2, "b", b_label, colors[1])):
         rate = rows[f"{key}_rate"].to_numpy(float)
-        err = np.vstack([rate - rows[f"{key}_low"], rows[f"{key}_high"] - rate])
+        err = np.clip(np.vstack([rate - rows[f"{key}_low"], rows[f"{key}_high"] - rate]), 0.0, None)  # rounding at 0 and 1
         ax.barh(y + off, 100 * rate, height=h, color=color, label=label, xerr=100 * err, error_kw={"elinewidth": 0.8, "capsize": 2, "ecolor": "0.3"})
     ax.set_yticks(y, [f"{r.perturbation}  (n={r.episodes})" for r in rows.itertuples()], fontsize=8)
     for i, r in enumerate(rows.itertuples()):
