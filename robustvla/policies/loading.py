@@ -64,7 +64,9 @@ class PolicyRunner:
 
 
 def resolve_checkpoint(source: str | Path) -> Path:
-    """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id."""
+    """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id
+    (bare or as ``mlflow:<run id>``)."""
+    source = _strip_scheme(source)
     path = Path(source)
     if path.exists():
         for cand in (path, path / "pretrained_model", path / "last" / "pretrained_model", path / "checkpoints" / "last" / "pretrained_model"):
@@ -96,7 +98,7 @@ def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_
 
     from lerobot.configs import PreTrainedConfig
 
-    path = resolve_checkpoint(_strip_scheme(source))
+    path = resolve_checkpoint(source)
     cfg = PreTrainedConfig.from_pretrained(path)
     cfg.device = torch.device(device).type if device is not None else "cpu"
     policy = RobustPI0Policy.from_pretrained(path, config=cfg)
@@ -115,7 +117,7 @@ def policy_version(source: str | Path) -> str:
     keyed by it, so results of different weights are never mixed."""
     import hashlib
 
-    path = resolve_checkpoint(_strip_scheme(source))
+    path = resolve_checkpoint(source)
     h = hashlib.sha256()
     for name in ("config.json", "model.safetensors"):
         h.update((path / name).read_bytes())

@@ -203,9 +203,9 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
     source and its content hash (:func:`robustvla.policies.policy_version`) for the run's params."""
     from safetensors.torch import load_file
 
-    from robustvla.policies.loading import _strip_scheme, policy_version, resolve_checkpoint
+    from robustvla.policies.loading import policy_version, resolve_checkpoint
 
-    path = resolve_checkpoint(_strip_scheme(source))
+    path = resolve_checkpoint(source)
     state = load_file(str(path / "model.safetensors"))
     own = policy.state_dict()
     missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
