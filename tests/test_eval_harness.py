@@ -184,3 +184,20 @@ def test_modality_summary_has_table1_shape():
     assert table.loc["average action", "pi0"] == pytest.approx(0.4)
     assert table.loc["average (all perturbations)", "robustvla"] == pytest.approx((0.7 + 0.5 + 0.8) / 3)
     assert table.loc["clean", "pi0"] == pytest.approx(0.9)
+
+
+@pytest.mark.slow
+def test_one_pool_for_many_cells_matches_cell_by_cell(tmp_path):
+    """run_sweep queues every cell's episodes on one pool of 2 workers; each cell's episodes
+    equal those of the same cell run alone in-process, and a cell given twice runs once."""
+    cfg = SweepConfig.from_dict({"policies": ["random"], "tasks": [0], "perturbations": ["action/gaussian", "observation/gaussian"], "episodes": 2, "env": SMALL_ENV, "workers": 2, "record_episodes": 0})
+    cells = build_cells(cfg)
+    pooled = harness.run_cells(cells + cells[:1], tmp_path / "pool", workers=2, log_mlflow=False, progress=False)
+    assert [s["episodes_done"] for s in pooled] == [2, 2, 2]
+    for cell in cells:
+        harness.run_cell(cell, tmp_path / "alone", workers=1, log_mlflow=False, progress=False)
+        digests = {root: [(e["index"], e["seed"], e["length"], e["actions_digest"]) for e in harness.load_episodes(cell, tmp_path / root)] for root in ("pool", "alone")}
+        assert digests["pool"] == digests["alone"] and len(digests["pool"]) == 2
+    # the two perturbations act differently on the same episodes
+    a, b = (harness.load_episodes(c, tmp_path / "pool")[0]["actions_digest"] for c in cells)
+    assert a != b

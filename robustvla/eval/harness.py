@@ -138,21 +138,28 @@ def cell_from_params(p: dict) -> Cell:
 
 
 # ------------------------------------------------------------------ executors
-def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[dict]:
+# Each map takes every job of a whole sweep and yields ``(job, episode)`` as episodes finish:
+# one pool of workers lives for the whole sweep, so each worker builds its envs and loads its
+# policies once (``_CACHE``) instead of once per cell, and no worker idles at a cell's tail.
+def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[tuple, dict]]:
     if workers <= 1:
         _init_worker(threads)
         for job in jobs:
-            yield run_episode(*job)
+            yield job, run_episode(*job)
         return
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
-        futures = [pool.submit(run_episode, *job) for job in jobs]
-        for fut in as_completed(futures):
-            yield fut.result()
+        futures = {pool.submit(run_episode, *job): job for job in jobs}
+        try:
+            for fut in as_completed(futures):
+                yield futures[fut], fut.result()
+        finally:  # stopped early (Ctrl-C, a failed write): drop the episodes not started yet
+            for fut in futures:
+                fut.cancel()
 
 
-def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[dict]:
+def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[tuple, dict]]:
     import ray
 
     if not ray.is_initialized():
@@ -163,10 +170,10 @@ def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[dict]:
         _init_worker(threads)
         return run_episode(*job)
 
-    pending = [remote_episode.remote(*job) for job in jobs]
+    pending = {remote_episode.remote(*job): job for job in jobs}
     while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        yield ray.get(done[0])
+        (ref,), _ = ray.wait(list(pending), num_returns=1)
+        yield pending.pop(ref), ray.get(ref)
 
 
 # ------------------------------------------------------------------ cells
@@ -211,8 +218,13 @@ def summarize(episodes: list[dict]) -> dict:
     }
 
 
-def run_cell(
-    cell: Cell,
+def run_cell(cell: Cell, root: Path, **kwargs) -> dict:
+    """Run the missing episodes of one cell (see :func:`run_cells` for the arguments)."""
+    return run_cells([cell], root, **kwargs)[0]
+
+
+def run_cells(
+    cells: list[Cell],
     root: Path,
     workers: int = 1,
     executor: str = "process",
@@ -221,26 +233,50 @@ def run_cell(
     log_mlflow: bool = True,
     progress: bool = True,
     threads_per_worker: int = 1,
-) -> dict:
-    """Run the missing episodes of ``cell``, write each as it finishes, then log the cell."""
+) -> list[dict]:
+    """Run the missing episodes of ``cells`` through one pool of workers.
+
+    Episodes are queued in cell order (so a sweep stopped part-way leaves whole cells, in
+    order), each is written as it finishes, and a cell is logged to MLflow as soon as its last
+    episode is in. Returns one summary per cell, in the order given."""
     if executor not in EXECUTORS:
         raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
-    folder = cell_dir(cell, root)
-    _write_json_atomic(folder / "cell.json", cell.to_params())
-    todo = [i for i in range(cell.episodes) if not (folder / "episodes" / f"{i:05d}.json").exists()]
-    jobs = [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
+    root = Path(root)
+    by_key = {cell.key: cell for cell in cells}  # a cell given twice runs once
+    jobs, remaining = [], {}
+    for cell in by_key.values():
+        folder = cell_dir(cell, root)
+        _write_json_atomic(folder / "cell.json", cell.to_params())
+        todo = [i for i in range(cell.episodes) if not (folder / "episodes" / f"{i:05d}.json").exists()]
+        remaining[cell.key] = len(todo)
+        jobs += [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
+    summaries: dict[str, dict] = {}
+
+    def finish(cell: Cell) -> None:
+        episodes = load_episodes(cell, root)
+        summary = summarize(episodes)
+        if log_mlflow and summary["episodes_done"] == cell.episodes:
+            summary["mlflow_run_id"] = _log_cell(cell, episodes, summary, cell_dir(cell, root), profile, record_episodes)
+        summaries[cell.key] = summary
+
+    for cell in by_key.values():  # cells already complete: (re)logged at once, nothing to run
+        if remaining[cell.key] == 0:
+            finish(cell)
     run_map = _process_map if executor == "process" else _ray_map
     from tqdm.auto import tqdm
 
-    with tqdm(total=cell.episodes, initial=cell.episodes - len(todo), desc=f"{cell.policy} {cell.suite}/{cell.task} {cell.perturbation}", unit="ep", disable=not progress) as bar:
-        for ep in run_map(jobs, workers, threads_per_worker):
-            _write_json_atomic(folder / "episodes" / f"{ep['index']:05d}.json", ep)
+    total = sum(c.episodes for c in by_key.values())
+    desc = f"{cells[0].policy} {cells[0].suite}/{cells[0].task} {cells[0].perturbation}" if len(cells) == 1 else f"{len(by_key)} cells"
+    with tqdm(total=total, initial=total - len(jobs), desc=desc, unit="ep", disable=not progress) as bar:
+        for job, ep in run_map(jobs, workers, threads_per_worker):
+            cell = cell_from_params(job[0])
+            _write_json_atomic(cell_dir(cell, root) / "episodes" / f"{ep['index']:05d}.json", ep)
             bar.update(1)
-    episodes = load_episodes(cell, root)
-    summary = summarize(episodes)
-    if log_mlflow and summary["episodes_done"] == cell.episodes:
-        summary["mlflow_run_id"] = _log_cell(cell, episodes, summary, folder, profile, record_episodes)
-    return summary
+            remaining[cell.key] -= 1
+            if remaining[cell.key] == 0:
+                finish(cell)
+                bar.set_postfix_str(f"done {cell.policy} t{cell.task} {cell.perturbation}", refresh=False)
+    return [summaries[cell.key] for cell in cells]
 
 
 def _log_cell(cell: Cell, episodes: list[dict], summary: dict, folder: Path, profile: str, record_episodes: int) -> str:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from robustvla.eval.harness import EXECUTORS, cell_dir, load_episodes, policy_version, results_dir, run_cell, summarize
+from robustvla.eval.harness import EXECUTORS, cell_dir, load_episodes, policy_version, results_dir, run_cells, summarize
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 
 
@@ -119,8 +119,7 @@ def run_sweep(cfg: SweepConfig, root: Path | None = None, progress: bool = True)
     """Run (or resume) every cell; returns the tidy results table."""
     root = Path(root) if root is not None else results_dir(cfg.profile)
     cells = build_cells(cfg)
-    for cell in cells:
-        run_cell(cell, root, workers=cfg.workers, executor=cfg.executor, record_episodes=cfg.record_episodes, profile=cfg.profile, progress=progress)
+    run_cells(cells, root, workers=cfg.workers, executor=cfg.executor, record_episodes=cfg.record_episodes, profile=cfg.profile, progress=progress)
     return results_table(root, cells)
 
 
