@@ -296,3 +296,15 @@ def test_rollout_of_tiny_policy_completes_in_libero(demos):
         env.close()
     assert res.length == 20 and res.n_queries == 4 and len(res.actions) == 20
     assert all(np.all(np.abs(a) <= 1) for a in res.actions)
+
+
+def test_demos_decode_frames_only_when_used_and_fingerprint_does_not_depend_on_it(fake_dataset):
+    """Finding a finished training run needs the data fingerprint, not the ~1 min full decode."""
+    lazy = InMemoryDemos(fake_dataset, chunk_size=10, resolution=32)
+    fp = lazy.fingerprint()
+    assert lazy._images is None and lazy.resolution == 32
+    full = InMemoryDemos(fake_dataset, chunk_size=10, resolution=32)
+    assert full.images["observation.images.image"].shape == (len(full), 3, 32, 32)
+    assert full.fingerprint() == fp
+    other = InMemoryDemos(fake_dataset, chunk_size=10, resolution=16)
+    assert other.fingerprint() != fp and InMemoryDemos(fake_dataset, chunk_size=10).resolution == 64

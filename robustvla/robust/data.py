@@ -43,8 +43,12 @@ class InMemoryDemos:
         self.tasks = [None] * (int(tasks["task_index"].max()) + 1)
         for text, row in tasks.iterrows():
             self.tasks[int(row["task_index"])] = str(text)
-        self.images = {k: self._decode(hf, k, resolution) for k in self.image_keys}
-        self.resolution = next(iter(self.images.values())).shape[-1]
+        self._hf, self._images = hf, None  # frames decode on first use: finding a finished run needs none
+        native = {int(dataset.features[k]["shape"][1]) for k in self.image_keys}  # (H, W, C)
+        if resolution is None and len(native) > 1:
+            raise ValueError(f"cameras {self.image_keys} have different resolutions {sorted(native)}: give one")
+        self.resolution = int(resolution) if resolution is not None else native.pop()
+        self._target = resolution
         n = len(self.state)
         if not torch.all(self.episode_index[1:] >= self.episode_index[:-1]):
             raise ValueError("frames are not grouped by episode (episode_index must be non-decreasing)")
@@ -60,10 +64,20 @@ class InMemoryDemos:
         self.chunk_is_pad = raw > last[:, None]
         self.stats = dataset.meta.stats
 
+    @property
+    def images(self) -> dict[str, Tensor]:
+        """Every frame of each camera, (N, 3, R, R) uint8 (decoded at first access, ~1 min for 20k frames)."""
+        if self._images is None:
+            self._images = {k: self._decode(self._hf, k, self._target) for k in self.image_keys}
+        return self._images
+
     @staticmethod
-    def _decode(hf, key: str, resolution: int | None, chunk: int = 512) -> Tensor:
-        """One camera's frames as (N, 3, R, R) uint8, decoded (and resized) chunk by chunk."""
+    def _decode(hf, key: str, resolution: int | None, chunk: int = 512, indices: list[int] | None = None) -> Tensor:
+        """One camera's frames (or those at ``indices``) as (N, 3, R, R) uint8, decoded (and
+        resized) chunk by chunk."""
         col = hf.select_columns([key]).with_format(None)
+        if indices is not None:
+            col = col.select(indices)
         out = None
         for start in range(0, len(col), chunk):
             frames = np.stack([np.asarray(im.convert("RGB")) for im in col[start : start + chunk][key]])
@@ -87,8 +101,10 @@ class InMemoryDemos:
         h = hashlib.sha256()
         for t in (self.state, self.action, self.episode_index, self.task_index):
             h.update(t.numpy().tobytes())
-        for k in self.image_keys:
-            h.update(self.images[k][:: max(1, len(self) // 64)].numpy().tobytes())
+        every = max(1, len(self) // 64)
+        for k in self.image_keys:  # the sampled frames only, unless all are decoded already
+            sample = self._images[k][::every] if self._images is not None else self._decode(self._hf, k, self._target, indices=list(range(0, len(self), every)))
+            h.update(sample.numpy().tobytes())
         return h.hexdigest()[:16]
 
     def batch(self, indices: Tensor, shift_px: int = 0, generator: torch.Generator | None = None) -> dict:
