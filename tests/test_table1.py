@@ -54,3 +54,37 @@ def test_table1_config_covers_clean_and_the_17():
     cfg = table1_config("smoke", ["random", "expert"])
     assert cfg.tasks == [0] and cfg.episodes == 1 and cfg.record_episodes == 0
     assert len(expand_perturbations(cfg.perturbations, cfg.levels)) == 18
+
+
+def test_verdict_names_the_significant_rows_and_the_pooled_result(tmp_path):
+    from robustvla.eval.table1 import table1_verdict
+
+    outs = {"A": {("clean", 0): [1] * 10, ("action/gaussian", 0): [0] * 10, ("observation/shift", 0): [1] * 10},
+            "B": {("clean", 0): [1] * 10, ("action/gaussian", 0): [1] * 10, ("observation/shift", 0): [1] * 9 + [0]}}
+    cells = [_store(tmp_path, pol, p, t, o) for pol, by in outs.items() for (p, t), o in by.items()]
+    text = table1_verdict(paired_table(tmp_path, cells, "A", "B"), "pi0", "robust")
+    assert "Over all 2 perturbations: pi0 50.0%, robust 95.0% (+45.0 pts, 20 paired episodes, 1 / 10 discordant" in text
+    assert "the difference is significant at 0.05" in text
+    assert "Rows where robust is better at p < 0.05 (uncorrected): action/gaussian (+100 pts, p = 0.002)" in text
+    assert "Rows where pi0 is better at p < 0.05 (uncorrected): none." in text
+    assert "action +100 pts" in text and "observation -10 pts (p = 1)" in text
+
+
+def test_training_summary_reads_the_runs(mlflow_store):
+    import mlflow
+
+    from robustvla.eval.table1 import training_markdown, training_summary
+
+    mlflow.set_experiment("t")
+    with mlflow.start_run() as base:
+        mlflow.log_params({"train.method": "baseline", "train.steps": 100, "train.lr": 3e-4, "train.warmup_steps": 10, "train.min_lr": 3e-5})
+        mlflow.log_metrics({"train/flow_matching": 0.5, "train/steps_per_s": 6.0})
+    with mlflow.start_run() as robust:
+        mlflow.log_params({"train.method": "robustvla", "train.steps": 20, "train.lr": 1e-4, "init.source": f"mlflow:{base.info.run_id}"})
+        mlflow.log_metrics({"train/clean": 0.2, "train/out": 0.3, "train/in": 0.4, "train/pulls_shift": 15, "train/pulls_gaussian": 5})
+    s = training_summary({"pi0": f"mlflow:{base.info.run_id}", "rvla": f"mlflow:{robust.info.run_id}"}).set_index("policy")
+    assert s.loc["pi0", "start"] == "scratch" and s.loc["rvla", "start"] == f"mlflow:{base.info.run_id}"
+    assert s.loc["pi0", "losses"] == "clean 0.500" and s.loc["rvla", "losses"] == "clean 0.200, out 0.300, in 0.400"
+    assert s.loc["rvla", "pulls"] == "shift 15 (75%), gaussian 5 (25%)" and s.loc["pi0", "pulls"] == ""
+    md = training_markdown(s.reset_index())
+    assert "| rvla | `" in md and "UCB arm pulls of rvla over its 20 steps: shift 15 (75%)" in md

@@ -102,4 +102,64 @@ def table1_markdown(table: pd.DataFrame, a_label: str, b_label: str) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["paired_table", "table1_config", "table1_markdown"]
+
+
+def training_summary(policies: dict[str, str]) -> pd.DataFrame:
+    """What each compared policy is, read from its MLflow training run: start point, objective,
+    steps, learning rate, wall time, speed, final component losses and (robust methods) the UCB
+    balancer's pulls per arm. ``policies`` maps a label to ``mlflow:<run id>``."""
+    import mlflow
+
+    rows = []
+    for label, spec in policies.items():
+        run = mlflow.get_run(spec.removeprefix("mlflow:"))
+        p, m = run.data.params, run.data.metrics
+        pulls = {k.removeprefix("train/pulls_"): int(v) for k, v in m.items() if k.startswith("train/pulls_")}
+        total = sum(pulls.values())
+        losses = {k: m[f"train/{k}"] for k in ("clean", "out", "in") if f"train/{k}" in m} or {"clean": m.get("train/flow_matching", float("nan"))}
+        rows.append({
+            "policy": label, "run": run.info.run_id, "start": p.get("init.source", "scratch"), "method": p.get("train.method"),
+            "steps": int(p["train.steps"]), "lr": float(p["train.lr"]), "warmup": int(p.get("train.warmup_steps", 0)), "min_lr": float(p.get("train.min_lr", "nan")),
+            "minutes": (run.info.end_time - run.info.start_time) / 60000 if run.info.end_time else float("nan"),
+            "steps_per_s": m.get("train/steps_per_s", float("nan")),
+            "losses": ", ".join(f"{k} {v:.3f}" for k, v in losses.items()),
+            "pulls": ", ".join(f"{k} {n} ({100 * n / total:.0f}%)" for k, n in sorted(pulls.items(), key=lambda kv: -kv[1])) if total else "",
+        })
+    return pd.DataFrame(rows)
+
+
+def training_markdown(summary: pd.DataFrame) -> str:
+    lines = ["| policy | MLflow run | from | objective | steps | lr (warmup, cosine to min) | wall time | steps/s | final losses |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary.itertuples():
+        lines.append(f"| {r.policy} | `{r.run}` | {r.start} | {r.method} | {r.steps:,} | {r.lr:g} ({r.warmup}, {r.min_lr:g}) | {r.minutes:.1f} min | {r.steps_per_s:.2f} | {r.losses} |")
+    for r in summary.itertuples():
+        if r.pulls:
+            lines.append(f"\nUCB arm pulls of {r.policy} over its {r.steps:,} steps: {r.pulls}.")
+    return "\n".join(lines)
+
+
+def table1_verdict(table: pd.DataFrame, a_label: str, b_label: str, alpha: float = 0.05) -> str:
+    """The reading of a paired table in words: the pooled result over all perturbations, each
+    modality's difference, and which single rows differ at ``alpha`` (exact McNemar,
+    uncorrected: over 17 rows about ``17 * alpha`` are expected by chance alone)."""
+    rows = table.set_index("perturbation")
+    overall = table.iloc[-1]
+    text = [
+        f"Over {overall.perturbation}: {a_label} {100 * overall.a_rate:.1f}%, {b_label} {100 * overall.b_rate:.1f}% "
+        f"({100 * overall.difference:+.1f} pts, {overall.episodes} paired episodes, {overall.a_only} / {overall.b_only} discordant, "
+        f"McNemar p = {overall.mcnemar_p:.3g}): "
+        + ("the difference is significant" if overall.mcnemar_p < alpha else "no significant difference") + f" at {alpha:g}."
+    ]
+    averages = [f"{m} {100 * rows.loc[f'average {m}'].difference:+.0f} pts (p = {rows.loc[f'average {m}'].mcnemar_p:.2g})" for m in MODALITIES if f"average {m}" in rows.index]
+    if averages:
+        text.append("By modality (" + b_label + " - " + a_label + "): " + "; ".join(averages) + ".")
+    single = table[~table.perturbation.str.startswith(("average", "all "))]
+    for who, sign in ((b_label, 1), (a_label, -1)):
+        better = single[(single.mcnemar_p < alpha) & (sign * single.difference > 0)]
+        text.append(f"Rows where {who} is better at p < {alpha:g} (uncorrected): " + (", ".join(f"{r.perturbation} ({100 * r.difference:+.0f} pts, p = {r.mcnemar_p:.2g})" for r in better.itertuples()) or "none") + ".")
+    n_rows = int((single.perturbation != "clean").sum())
+    text.append(f"With {n_rows} perturbation rows about {n_rows * alpha:.1f} would reach p < {alpha:g} by chance alone if the two policies were equal.")
+    return " ".join(text)
+
+
+__all__ = ["paired_table", "table1_config", "table1_markdown", "table1_verdict", "training_markdown", "training_summary"]
