@@ -3,7 +3,10 @@
 
 The policy is an untrained ``small`` pi0 (same compute as a trained one; it never succeeds, so
 every episode runs its full length), saved to a temporary checkpoint and loaded by the
-workers through the same path as a trained one. Run from the repo root:
+workers through the same path as a trained one. A second part runs a sweep of small cells
+(``--cells`` cells of ``--cell-episodes`` episodes, 2 workers) twice, side by side: a fresh worker
+pool per cell against one pool for the whole sweep (what ``run_sweep`` does), whose workers
+build each env and load the policy once. Run from the repo root:
 
     .venv/bin/python benchmarks/eval_throughput.py [--episodes 4] [--steps 300]
 """
@@ -48,9 +51,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--size", default="small")
     ap.add_argument("--resolution", type=int, default=128)
+    ap.add_argument("--cells", type=int, default=4, help="cells in the pool comparison (0: skip it)")
+    ap.add_argument("--cell-episodes", type=int, default=2)
     args = ap.parse_args()
 
-    from robustvla.eval.harness import run_cell
+    from robustvla.eval.harness import run_cell, run_cells
     from robustvla.eval.specs import Cell, EnvSettings
     from robustvla.eval.harness import load_episodes
     from robustvla.policies import policy_version
@@ -80,6 +85,19 @@ def main() -> None:
         print(f"{workers:>7} {len(eps):>8} {wall:>8.1f} {3600 * len(eps) / wall:>11.1f} {steady:>13.1f} {share(tot['render_seconds']):>7} {share(tot['physics_seconds']):>8} {share(tot['policy_seconds']):>7} {share(other):>6}")
     (w1, t1, e1, _), (w2, t2, e2, _) = rows
     print(f"speed-up 2 workers / 1 worker (wall episodes per hour): {(len(e2) / t2) / (len(e1) / t1):.2f}x")
+    if args.cells:
+        perts = ["clean", "action/gaussian", "observation/gaussian", "instruction/lexical", "action/bias", "observation/shift"]
+        cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, perts[i % len(perts)], episodes=args.cell_episodes, base_seed=10 + i, env=env) for i in range(args.cells)]
+        t0 = time.perf_counter()
+        for cell in cells:
+            run_cell(cell, tmp / "per_cell", workers=2, log_mlflow=False, progress=False)
+        per_cell = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        run_cells(cells, tmp / "one_pool", workers=2, log_mlflow=False, progress=False)
+        one_pool = time.perf_counter() - t0
+        n = args.cells * args.cell_episodes
+        print(f"sweep of {args.cells} cells x {args.cell_episodes} episodes, 2 workers: a pool per cell {per_cell:.1f} s, "
+              f"one pool {one_pool:.1f} s ({n} episodes each); one pool is {per_cell / one_pool:.2f}x faster")
 
 
 if __name__ == "__main__":
