@@ -52,7 +52,7 @@ class Profile:
     # --- robust fine-tuning (Table 1): from the baseline, the same steps for every method ---
     finetune_steps: int = 2_000
     finetune_lr: float = 1e-4
-    table1_episodes: int = 5  # episodes per (task, perturbation) cell of Table 1 (grows: resumable)
+    table1_episodes: int = 10  # episodes per (task, perturbation) cell of Table 1 (grows: resumable; cpu: 18 rows x 4 tasks x 10 x 2 policies = 1,440 episodes; measured about 15 episodes/min with 2 workers on 2 cores, so about 1.6 h)
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
