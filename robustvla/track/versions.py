@@ -15,3 +15,23 @@ def package_versions(packages: tuple[str, ...] = TRACKED_PACKAGES) -> dict[str, 
         except metadata.PackageNotFoundError:
             out[f"version.{name}"] = "absent"
     return out
+
+
+def machine_description() -> str:
+    """The machine a result was measured on, in words: CPU model, cores, GPU (reports say it)."""
+    import os
+    import platform
+    from pathlib import Path
+
+    cpu = platform.processor() or platform.machine()
+    info = Path("/proc/cpuinfo")
+    if info.exists():
+        names = [line.split(":", 1)[1].strip() for line in info.read_text().splitlines() if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    try:
+        import torch
+
+        gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
+    except ImportError:
+        gpu = "no GPU"
+    return f"{cpu}, {os.cpu_count()} cores, {gpu}"
