@@ -106,9 +106,9 @@ def _cmd_results(args) -> int:
 
 
 def _cmd_reproduce(args) -> int:
-    from robustvla.notebooks import reproduce
+    from robustvla.notebooks import parse_parameters, reproduce
 
-    for path in reproduce(args.profile, notebooks=args.notebooks, reports_dir=args.reports_dir):
+    for path in reproduce(args.profile, notebooks=args.notebooks, reports_dir=args.reports_dir, parameters=parse_parameters(args.param)):
         print(path)
     return 0
 
@@ -231,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", choices=profiles, default=DEFAULT_PROFILE)
     p.add_argument("--notebooks", nargs="*", default=None, help="only these (e.g. 00_quickstart)")
     p.add_argument("--reports-dir", type=Path, default=None, help="write reports here instead of reports/")
+    p.add_argument("-p", "--param", action="append", default=[], metavar="NAME=VALUE", help="a notebook parameter, e.g. -p method=no_ucb -p episodes=20 (repeatable)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("train", help="train a policy from demonstrations (one MLflow run; resumes an unfinished one with the same params)")

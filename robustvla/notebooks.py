@@ -43,8 +43,33 @@ def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_
     return final
 
 
-def reproduce(profile: str, notebooks: list[str] | None = None, reports_dir: Path | None = None) -> list[Path]:
-    """Run every notebook (or the named ones) at ``profile``; returns the executed copies."""
+def parse_parameters(items: list[str]) -> dict:
+    """``NAME=VALUE`` strings as notebook parameters; a value that reads as a Python literal
+    (``10``, ``0.5``, ``None``, ``[0, 1]``) is that literal, anything else a string."""
+    import ast
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.isidentifier():
+            raise ValueError(f"notebook parameter {item!r} is not NAME=VALUE")
+        try:
+            out[name] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[name] = value
+    return out
+
+
+def notebook_parameters(path: Path) -> list[str]:
+    """Names in a notebook's ``parameters`` cell."""
+    import papermill as pm
+
+    return list(pm.inspect_notebook(str(path)))
+
+
+def reproduce(profile: str, notebooks: list[str] | None = None, reports_dir: Path | None = None, parameters: dict | None = None) -> list[Path]:
+    """Run every notebook (or the named ones) at ``profile``, each with ``parameters`` (every
+    name must be in each chosen notebook's parameters cell); returns the executed copies."""
     available = list_notebooks()
     if notebooks:
         by_name = {p.stem: p for p in available} | {p.name: p for p in available}
@@ -54,9 +79,14 @@ def reproduce(profile: str, notebooks: list[str] | None = None, reports_dir: Pat
         chosen = [by_name[n] for n in notebooks]
     else:
         chosen = available
+    for nb in chosen if parameters else []:
+        names = notebook_parameters(nb)
+        unknown = sorted(set(parameters) - set(names))
+        if unknown:
+            raise ValueError(f"{nb.stem} has no parameters {unknown}; valid: {names}")
     from tqdm.auto import tqdm
 
     done = []
     for nb in tqdm(chosen, desc=f"notebooks ({profile})", unit="nb"):
-        done.append(run_notebook(nb, profile, reports_dir=reports_dir))
+        done.append(run_notebook(nb, profile, reports_dir=reports_dir, parameters=parameters))
     return done

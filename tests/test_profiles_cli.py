@@ -44,3 +44,15 @@ def test_cli_errors_are_clear(capsys):
     assert "valid:" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["reproduce", "--profile", "huge"])
+    assert main(["reproduce", "--profile", "smoke", "--notebooks", "04_table1", "-p", "methd=dr"]) == 2
+    err = capsys.readouterr().err
+    assert "04_table1 has no parameters ['methd']" in err and "'method'" in err
+    assert main(["reproduce", "--profile", "smoke", "-p", "method"]) == 2
+    assert "not NAME=VALUE" in capsys.readouterr().err
+
+
+def test_notebook_parameters_parse_as_literals_or_strings():
+    from robustvla.notebooks import parse_parameters
+
+    assert parse_parameters(["episodes=10", "method=no_ucb", "levels=[0.5, 1.0]", "workers=None", "name=a=b"]) == {
+        "episodes": 10, "method": "no_ucb", "levels": [0.5, 1.0], "workers": None, "name": "a=b"}
