@@ -87,4 +87,4 @@ def test_training_summary_reads_the_runs(mlflow_store):
     assert s.loc["pi0", "losses"] == "clean 0.500" and s.loc["rvla", "losses"] == "clean 0.200, out 0.300, in 0.400"
     assert s.loc["rvla", "pulls"] == "shift 15 (75%), gaussian 5 (25%)" and s.loc["pi0", "pulls"] == ""
     md = training_markdown(s.reset_index())
-    assert "| rvla | `" in md and "UCB arm pulls of rvla over its 20 steps: shift 15 (75%)" in md
+    assert "| rvla | `" in md and "Input-perturbation arms drawn by rvla over its 20 steps (by the UCB balancer): shift 15 (75%)" in md

@@ -134,7 +134,7 @@ def training_markdown(summary: pd.DataFrame) -> str:
         lines.append(f"| {r.policy} | `{r.run}` | {r.start} | {r.method} | {r.steps:,} | {r.lr:g} ({r.warmup}, {r.min_lr:g}) | {r.minutes:.1f} min | {r.steps_per_s:.2f} | {r.losses} |")
     for r in summary.itertuples():
         if r.pulls:
-            lines.append(f"\nUCB arm pulls of {r.policy} over its {r.steps:,} steps: {r.pulls}.")
+            lines.append(f"\nInput-perturbation arms drawn by {r.policy} over its {r.steps:,} steps ({'uniformly at random' if r.method in ('dr', 'no_ucb') else 'by the UCB balancer'}): {r.pulls}.")
     return "\n".join(lines)
 
 
