@@ -138,19 +138,20 @@ def cell_from_params(p: dict) -> Cell:
 
 
 # ------------------------------------------------------------------ executors
-# Each map takes every job of a whole sweep and yields ``(job, episode)`` as episodes finish:
+# Each map takes every job of a whole sweep and yields ``(position of the job, episode)`` as
+# episodes finish:
 # one pool of workers lives for the whole sweep, so each worker builds its envs and loads its
 # policies once (``_CACHE``) instead of once per cell, and no worker idles at a cell's tail.
-def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[tuple, dict]]:
+def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[int, dict]]:
     if workers <= 1:
         _init_worker(threads)
-        for job in jobs:
-            yield job, run_episode(*job)
+        for i, job in enumerate(jobs):
+            yield i, run_episode(*job)
         return
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
-        futures = {pool.submit(run_episode, *job): job for job in jobs}
+        futures = {pool.submit(run_episode, *job): i for i, job in enumerate(jobs)}
         try:
             for fut in as_completed(futures):
                 yield futures[fut], fut.result()
@@ -159,7 +160,7 @@ def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tupl
                 fut.cancel()
 
 
-def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[tuple, dict]]:
+def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[int, dict]]:
     import ray
 
     if not ray.is_initialized():
@@ -170,7 +171,7 @@ def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[tu
         _init_worker(threads)
         return run_episode(*job)
 
-    pending = {remote_episode.remote(*job): job for job in jobs}
+    pending = {remote_episode.remote(*job): i for i, job in enumerate(jobs)}
     while pending:
         (ref,), _ = ray.wait(list(pending), num_returns=1)
         yield pending.pop(ref), ray.get(ref)
@@ -243,13 +244,14 @@ def run_cells(
         raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     root = Path(root)
     by_key = {cell.key: cell for cell in cells}  # a cell given twice runs once
-    jobs, remaining = [], {}
+    jobs, job_cells, remaining = [], [], {}
     for cell in by_key.values():
         folder = cell_dir(cell, root)
         _write_json_atomic(folder / "cell.json", cell.to_params())
         todo = [i for i in range(cell.episodes) if not (folder / "episodes" / f"{i:05d}.json").exists()]
         remaining[cell.key] = len(todo)
         jobs += [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
+        job_cells += [cell] * len(todo)
     summaries: dict[str, dict] = {}
 
     def finish(cell: Cell) -> None:
@@ -268,8 +270,8 @@ def run_cells(
     total = sum(c.episodes for c in by_key.values())
     desc = f"{cells[0].policy} {cells[0].suite}/{cells[0].task} {cells[0].perturbation}" if len(cells) == 1 else f"{len(by_key)} cells"
     with tqdm(total=total, initial=total - len(jobs), desc=desc, unit="ep", disable=not progress) as bar:
-        for job, ep in run_map(jobs, workers, threads_per_worker):
-            cell = cell_from_params(job[0])
+        for position, ep in run_map(jobs, workers, threads_per_worker):
+            cell = job_cells[position]
             _write_json_atomic(cell_dir(cell, root) / "episodes" / f"{ep['index']:05d}.json", ep)
             bar.update(1)
             remaining[cell.key] -= 1

@@ -110,9 +110,11 @@ def training_summary(policies: dict[str, str]) -> pd.DataFrame:
     balancer's pulls per arm. ``policies`` maps a label to ``mlflow:<run id>``."""
     import mlflow
 
+    from robustvla.policies.loading import strip_mlflow_scheme
+
     rows = []
     for label, spec in policies.items():
-        run = mlflow.get_run(spec.removeprefix("mlflow:"))
+        run = mlflow.get_run(strip_mlflow_scheme(spec))
         p, m = run.data.params, run.data.metrics
         pulls = {k.removeprefix("train/pulls_"): int(v) for k, v in m.items() if k.startswith("train/pulls_")}
         total = sum(pulls.values())

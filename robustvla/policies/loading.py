@@ -66,7 +66,7 @@ class PolicyRunner:
 def resolve_checkpoint(source: str | Path) -> Path:
     """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id
     (bare or as ``mlflow:<run id>``)."""
-    source = _strip_scheme(source)
+    source = strip_mlflow_scheme(source)
     path = Path(source)
     if path.exists():
         for cand in (path, path / "pretrained_model", path / "last" / "pretrained_model", path / "checkpoints" / "last" / "pretrained_model"):
@@ -108,7 +108,8 @@ def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_
     return PolicyRunner(policy, pre, post, seed=seed, n_action_steps=n_action_steps)
 
 
-def _strip_scheme(source: str | Path) -> str | Path:
+def strip_mlflow_scheme(source: str | Path) -> str | Path:
+    """``mlflow:<run id>`` -> ``<run id>``; anything else unchanged."""
     return source[len("mlflow:") :] if isinstance(source, str) and source.startswith("mlflow:") else source
 
 

@@ -47,8 +47,7 @@ class InMemoryDemos:
         native = {int(dataset.features[k]["shape"][1]) for k in self.image_keys}  # (H, W, C)
         if resolution is None and len(native) > 1:
             raise ValueError(f"cameras {self.image_keys} have different resolutions {sorted(native)}: give one")
-        self.resolution = int(resolution) if resolution is not None else native.pop()
-        self._target = resolution
+        self.resolution = int(resolution) if resolution is not None else native.pop()  # frames of another size are resized to it
         n = len(self.state)
         if not torch.all(self.episode_index[1:] >= self.episode_index[:-1]):
             raise ValueError("frames are not grouped by episode (episode_index must be non-decreasing)")
@@ -68,7 +67,7 @@ class InMemoryDemos:
     def images(self) -> dict[str, Tensor]:
         """Every frame of each camera, (N, 3, R, R) uint8 (decoded at first access, ~1 min for 20k frames)."""
         if self._images is None:
-            self._images = {k: self._decode(self._hf, k, self._target) for k in self.image_keys}
+            self._images = {k: self._decode(self._hf, k, self.resolution) for k in self.image_keys}
         return self._images
 
     @staticmethod
@@ -103,7 +102,7 @@ class InMemoryDemos:
             h.update(t.numpy().tobytes())
         every = max(1, len(self) // 64)
         for k in self.image_keys:  # the sampled frames only, unless all are decoded already
-            sample = self._images[k][::every] if self._images is not None else self._decode(self._hf, k, self._target, indices=list(range(0, len(self), every)))
+            sample = self._images[k][::every] if self._images is not None else self._decode(self._hf, k, self.resolution, indices=list(range(0, len(self), every)))
             h.update(sample.numpy().tobytes())
         return h.hexdigest()[:16]
 
