@@ -72,22 +72,26 @@ def _sweep_from_args(args):
 
 
 def _cmd_eval(args) -> int:
+    from robustvla.eval.harness import check_complete
     from robustvla.eval.sweep import run_sweep
 
     cfg = _sweep_from_args(args)
     df = run_sweep(cfg, root=args.results_dir)
-    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high", "mean_length"]].to_string(index=False))
+    print(df[["policy", "task", "perturbation", "episodes_done", "errors", "success_rate", "ci_low", "ci_high", "mean_length"]].to_string(index=False))
+    check_complete(df)  # errored or missing episodes: IncompleteCellsError (a ValueError: exit 2) listing the cells
     return 0
 
 
 def _cmd_sweep(args) -> int:
+    from robustvla.eval.harness import check_complete
     from robustvla.eval.sweep import load_sweep_config, run_sweep
 
     cfg = load_sweep_config(args.config)
     if args.profile:
         cfg.profile = args.profile
     df = run_sweep(cfg, root=args.results_dir)
-    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
+    print(df[["policy", "task", "perturbation", "episodes_done", "errors", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
+    check_complete(df)
     return 0
 
 
@@ -101,7 +105,7 @@ def _cmd_results(args) -> int:
         return 0
     if args.csv:
         df.to_csv(args.csv, index=False)
-    print(df[["policy", "task", "perturbation", "episodes_done", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
+    print(df[["policy", "task", "perturbation", "episodes_done", "errors", "complete", "success_rate", "ci_low", "ci_high"]].to_string(index=False))
     return 0
 
 

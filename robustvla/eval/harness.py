@@ -9,6 +9,21 @@ per cell are recorded to Rerun and attached to it.
 
 Executors: ``process`` (one env per worker process, torch threads set per worker) and ``ray``
 (Ray tasks on an existing or local Ray cluster) — the same episodes, the same results.
+
+Every episode ends in one of three outcomes (the record's ``outcome``):
+
+- ``success``;
+- ``failure``: the episode ran to its end without success: ``failure_reason`` is
+  ``max_steps``, the env's truncation, or ``sim_instability`` (the simulator guard of
+  :class:`robustvla.envs.PerturbedEnv`, ``instability`` says why);
+- ``error``: any other exception (a policy bug, a missing key, ...): ``error`` holds the
+  message and ``traceback`` the full traceback. An error is never counted in a success rate:
+  a cell with one is incomplete (:func:`check_complete` lists such cells), and a re-run runs
+  its errored episodes again while keeping the finished ones.
+
+Before the first episode, every policy of the sweep is loaded once and queried once on a real
+observation of its first cell (:func:`preflight_policies`): a policy that cannot load or that
+answers with a wrongly shaped chunk stops the sweep at once, named.
 """
 
 from __future__ import annotations
@@ -16,6 +31,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -30,7 +46,34 @@ from robustvla.eval.stats import wilson_interval
 from robustvla.profiles import PROJECT_ROOT
 
 EXECUTORS = ("process", "ray")
-EPISODE_FIELDS = ("index", "init_state", "seed", "success", "length", "failure_reason", "policy_seconds", "env_seconds", "n_queries", "perturbations")
+OUTCOMES = ("success", "failure", "error")
+EPISODE_FIELDS = ("index", "init_state", "seed", "outcome", "success", "length", "failure_reason", "error", "policy_seconds", "env_seconds", "n_queries", "perturbations")
+
+
+class PolicyLoadError(ValueError):
+    """A policy of a sweep cannot be loaded or answers with a wrongly shaped action chunk."""
+
+
+class CorruptEpisodeError(ValueError):
+    """An episode record on disk cannot be read (damaged outside the harness)."""
+
+
+class IncompleteCellsError(ValueError):
+    """Cells with errored or missing episodes; ``cells`` lists them, one line each."""
+
+    def __init__(self, cells: list[str]):
+        self.cells = cells
+        super().__init__(f"{len(cells)} cell(s) incomplete (errored episodes are never counted; re-run the same command to retry them):\n  " + "\n  ".join(cells))
+
+
+def episode_outcome(ep: dict) -> str:
+    """``success``, ``failure`` or ``error`` of an episode record (records written before
+    outcomes were recorded said ``failure_reason="error: ..."`` for an error)."""
+    if ep.get("outcome") in OUTCOMES:
+        return ep["outcome"]
+    if str(ep.get("failure_reason") or "").startswith("error"):
+        return "error"
+    return "success" if ep.get("success") else "failure"
 
 
 def results_dir(profile: str) -> Path:
@@ -48,7 +91,10 @@ def policy_version(spec: str) -> str:
         return "random-1"
     from robustvla.policies import policy_version as learned_version  # issue 4
 
-    return learned_version(spec)
+    try:
+        return learned_version(spec)
+    except (OSError, ValueError) as err:
+        raise PolicyLoadError(f"policy {spec!r} cannot be loaded: {err}; valid policies: expert, random, a checkpoint folder, mlflow:<run id>") from None
 
 
 def make_policy(spec: str, env, chunk_size: int = 10):
@@ -85,6 +131,17 @@ def _base_env(suite: str, task: int, env: EnvSettings):
     return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals))
 
 
+def _close_cached_envs() -> None:
+    """Free what a preflight built in this process (envs closed, policies dropped)."""
+    for key in list(_CACHE):
+        obj = _CACHE.pop(key)
+        if key[0] == "env":
+            try:
+                obj.close()
+            except Exception:  # noqa: BLE001  closing is best effort
+                pass
+
+
 def _init_worker(threads: int) -> None:
     import torch
 
@@ -92,7 +149,8 @@ def _init_worker(threads: int) -> None:
 
 
 def run_episode(cell_params: dict, index: int, record_path: str | None = None) -> dict:
-    """Run episode ``index`` of a cell (in whatever process); never raises for a sim failure."""
+    """Run episode ``index`` of a cell (in whatever process); never raises: an exception is
+    recorded as the episode's ``error`` outcome with its traceback."""
     from robustvla.envs import PerturbedEnv
     from robustvla.eval.rollout import rollout
 
@@ -121,14 +179,40 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
             if recording is not None:
                 recording.close()
         out.update(res.summary())
+        out["outcome"] = "success" if res.success else "failure"
         out.update(getattr(env.unwrapped, "timers", {}))
         out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
-    except Exception as err:  # a simulator error ends the episode as a failure, never the sweep
+    except Exception as err:  # not a policy failure (the env turns sim instability into one): an error
         _CACHE.pop(("env", cell.suite, cell.task, cell.env), None)
-        out.update(success=False, length=0, failure_reason=f"error: {type(err).__name__}: {err}", policy_seconds=0.0, env_seconds=time.perf_counter() - t0, n_queries=0)
-        out["traceback"] = traceback.format_exc(limit=5)
+        out.update(outcome="error", success=False, length=0, failure_reason=None, error=f"{type(err).__name__}: {err}", policy_seconds=0.0, env_seconds=time.perf_counter() - t0, n_queries=0)
+        out["traceback"] = traceback.format_exc()
     out.setdefault("perturbations", cell.perturbation)
     return out
+
+
+def preflight_policies(cells: list[Cell]) -> None:
+    """Load each policy of ``cells`` once and query it once on the reset observation of its
+    first cell; raises :class:`PolicyLoadError` naming the policy before any episode runs."""
+    from robustvla.envs import PerturbedEnv
+    from robustvla.eval.rollout import _reset_policy, check_chunk
+
+    first: dict[str, Cell] = {}
+    for cell in cells:
+        first.setdefault(cell.policy, cell)
+    for spec, cell in first.items():
+        try:
+            learned = spec not in ("expert", "random")
+            policy = make_policy(spec, None) if learned else None  # a load failure before any env is built
+            base = _base_env(cell.suite, cell.task, cell.env)
+            env = PerturbedEnv(base, [])
+            policy = policy or make_policy(spec, env)
+            base.render_every = cell.env.n_action_steps if getattr(policy, "needs_images", True) else 10**9
+            init_state, seed = cell.episode(0)
+            obs, _ = env.reset(seed=seed, options={"init_state": init_state})
+            _reset_policy(policy, seed)
+            check_chunk(policy.select_chunk(obs), env.action_space.shape[0])
+        except Exception as err:
+            raise PolicyLoadError(f"policy {spec!r} failed its check before any episode ran ({cell.suite} task {cell.task}): {type(err).__name__}: {err}") from err
 
 
 def cell_from_params(p: dict) -> Cell:
@@ -189,34 +273,80 @@ def cell_dir(cell: Cell, root: Path) -> Path:
     return Path(root) / cell.key
 
 
-def load_episodes(cell: Cell, root: Path) -> list[dict]:
-    """Finished episodes of a cell (first ``cell.episodes`` indices only), sorted by index."""
+def read_episode(path: Path, index: int) -> dict:
+    """One episode record; :class:`CorruptEpisodeError` naming the file if it is damaged."""
+    try:
+        ep = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise CorruptEpisodeError(f"episode record {path} is unreadable ({type(err).__name__}: {err})") from None
+    if not isinstance(ep, dict) or ep.get("index") != index or not {"success", "length"} <= set(ep):
+        raise CorruptEpisodeError(f"episode record {path} is not episode {index}'s record (damaged or foreign)")
+    return ep
+
+
+def scan_episodes(cell: Cell, root: Path) -> tuple[dict[int, dict], list[Path]]:
+    """Records on disk of the cell's first ``cell.episodes`` indices, and the damaged files."""
     folder = cell_dir(cell, root) / "episodes"
-    eps = []
+    found, corrupt = {}, []
     for i in range(cell.episodes):
         p = folder / f"{i:05d}.json"
         if p.exists():
-            eps.append(json.loads(p.read_text()))
-    return eps
+            try:
+                found[i] = read_episode(p, i)
+            except CorruptEpisodeError:
+                corrupt.append(p)
+    return found, corrupt
 
 
-def summarize(episodes: list[dict]) -> dict:
-    """Success rate with its Wilson 95% interval, mean length and timing of a cell."""
-    n = len(episodes)
-    k = sum(bool(e["success"]) for e in episodes)
+def load_episodes(cell: Cell, root: Path) -> list[dict]:
+    """Recorded episodes of a cell (first ``cell.episodes`` indices only, errors included),
+    sorted by index; raises :class:`CorruptEpisodeError` naming a damaged record (never
+    reported on: a re-run of the sweep runs that episode again)."""
+    found, corrupt = scan_episodes(cell, root)
+    if corrupt:
+        raise CorruptEpisodeError(f"{len(corrupt)} damaged episode record(s), not reported on (re-run the sweep to run them again): " + ", ".join(map(str, corrupt)))
+    return [found[i] for i in sorted(found)]
+
+
+def summarize(episodes: list[dict], expected: int | None = None) -> dict:
+    """Success rate with its Wilson 95% interval, mean length and timing of a cell.
+
+    Only successes and failures count (``episodes_done``); errored episodes are counted apart
+    (``errors``, the first one's message in ``first_error``). ``complete``: no error and (when
+    ``expected`` is given) ``expected`` episodes done."""
+    errored = [e for e in episodes if episode_outcome(e) == "error"]
+    done = [e for e in episodes if episode_outcome(e) != "error"]
+    n = len(done)
+    k = sum(episode_outcome(e) == "success" for e in done)
     lo, hi = wilson_interval(k, n)
-    queries = sum(e.get("n_queries", 0) for e in episodes)
+    queries = sum(e.get("n_queries", 0) for e in done)
     return {
         "episodes_done": n,
         "successes": k,
         "success_rate": k / n if n else float("nan"),
         "ci_low": lo,
         "ci_high": hi,
-        "mean_length": float(np.mean([e["length"] for e in episodes])) if n else float("nan"),
-        "seconds_per_episode": float(np.mean([e["policy_seconds"] + e["env_seconds"] for e in episodes])) if n else float("nan"),
-        "inference_ms_per_query": 1000 * sum(e["policy_seconds"] for e in episodes) / max(queries, 1),
-        "errors": sum(str(e.get("failure_reason", "")).startswith("error") for e in episodes),
+        "mean_length": float(np.mean([e["length"] for e in done])) if n else float("nan"),
+        "seconds_per_episode": float(np.mean([e["policy_seconds"] + e["env_seconds"] for e in done])) if n else float("nan"),
+        "inference_ms_per_query": 1000 * sum(e["policy_seconds"] for e in done) / max(queries, 1),
+        "errors": len(errored),
+        "first_error": (errored[0].get("error") or errored[0].get("failure_reason")) if errored else None,
+        "complete": not errored and n > 0 and (expected is None or n >= expected),
     }
+
+
+def check_complete(table) -> None:
+    """Raise :class:`IncompleteCellsError` listing the rows of a results table (one row per
+    cell: ``policy``, ``suite``, ``task``, ``perturbation``, ``episodes``, and the
+    :func:`summarize` columns) that have errors or missing episodes."""
+    bad = []
+    for r in table.to_dict("records"):
+        if not r.get("complete", False):
+            what = f"{r['errors']} errored, {r['episodes_done']}/{r.get('episodes', '?')} done"
+            first = f"; first error: {r['first_error']}" if r.get("first_error") else ""
+            bad.append(f"{r['policy']} {r.get('suite', '')}/{r['task']} {r['perturbation']}: {what}{first}")
+    if bad:
+        raise IncompleteCellsError(bad)
 
 
 def run_cell(cell: Cell, root: Path, **kwargs) -> dict:
@@ -248,7 +378,11 @@ def run_cells(
     for cell in by_key.values():
         folder = cell_dir(cell, root)
         _write_json_atomic(folder / "cell.json", cell.to_params())
-        todo = [i for i in range(cell.episodes) if not (folder / "episodes" / f"{i:05d}.json").exists()]
+        found, corrupt = scan_episodes(cell, root)
+        for p in corrupt:
+            print(f"robustvla: damaged episode record {p}: running that episode again", file=sys.stderr)
+        # errored and damaged records are not done: run again; successes and failures are kept
+        todo = [i for i in range(cell.episodes) if i not in found or episode_outcome(found[i]) == "error"]
         remaining[cell.key] = len(todo)
         jobs += [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
         job_cells += [cell] * len(todo)
@@ -256,14 +390,18 @@ def run_cells(
 
     def finish(cell: Cell) -> None:
         episodes = load_episodes(cell, root)
-        summary = summarize(episodes)
-        if log_mlflow and summary["episodes_done"] == cell.episodes:
+        summary = summarize(episodes, cell.episodes)
+        if log_mlflow and summary["complete"]:
             summary["mlflow_run_id"] = _log_cell(cell, episodes, summary, cell_dir(cell, root), profile, record_episodes)
         summaries[cell.key] = summary
 
     for cell in by_key.values():  # cells already complete: (re)logged at once, nothing to run
         if remaining[cell.key] == 0:
             finish(cell)
+    if jobs:  # a policy that cannot load or answers wrongly stops the sweep here, named
+        preflight_policies(list(dict.fromkeys(job_cells)))
+        if workers > 1 or executor != "process":  # the workers build their own envs
+            _close_cached_envs()
     run_map = _process_map if executor == "process" else _ray_map
     from tqdm.auto import tqdm
 

@@ -87,6 +87,7 @@ def rollout(
     env_s, pol_s = time.perf_counter() - t0, 0.0
     base = getattr(env, "unwrapped", env)
     limit = max_steps or getattr(base, "max_episode_steps", None) or 10**9
+    action_dim = int(np.prod(env.action_space.shape))
     _reset_policy(policy, seed)
     if recording is not None and "task" in obs:
         recording.log_instruction(obs["task"])
@@ -95,7 +96,7 @@ def rollout(
     while step < limit:
         if not queue:
             t0 = time.perf_counter()
-            chunk = np.asarray(policy.select_chunk(obs))
+            chunk = check_chunk(policy.select_chunk(obs), action_dim)
             pol_s += time.perf_counter() - t0
             n_queries += 1
             queue = list(chunk[:n_action_steps])
@@ -126,6 +127,17 @@ def rollout(
         recording.set_step(step)
         recording.log_event("success" if success else f"failure: {failure}", level="INFO" if success else "WARN")
     return EpisodeResult(success, step, failure, pol_s, env_s, n_queries, frames, executed, planned)
+
+
+def check_chunk(chunk, action_dim: int) -> np.ndarray:
+    """``chunk`` as an ``(H, action_dim)`` float array; ``ValueError`` for any other shape or a
+    non-finite action (a policy bug, reported as such rather than deep inside the simulator)."""
+    arr = np.asarray(chunk)
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != action_dim or not np.issubdtype(arr.dtype, np.number):
+        raise ValueError(f"the policy returned an action chunk of shape {arr.shape} and dtype {arr.dtype}; expected (H, {action_dim}) numbers, H >= 1")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("the policy returned a non-finite action (NaN or inf)")
+    return arr
 
 
 def _reset_policy(policy, seed: int | None) -> None:

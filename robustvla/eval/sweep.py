@@ -24,7 +24,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from robustvla.eval.harness import EXECUTORS, cell_dir, load_episodes, policy_version, results_dir, run_cells, summarize
+from robustvla.eval.harness import EXECUTORS, cell_dir, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 
 
@@ -151,7 +151,7 @@ def results_table(root: Path, cells: list[Cell] | None = None) -> pd.DataFrame:
                 "level": spec.level,
                 "episodes": cell.episodes,
                 "cell_key": cell.key,
-                **summarize(load_episodes(cell, root)),
+                **summarize(load_episodes(cell, root), cell.episodes),
             }
         )
     return pd.DataFrame(rows)
@@ -162,7 +162,7 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
     rows = []
     for cell in cells:
         for ep in load_episodes(cell, root):
-            rows.append({"policy": cell.policy, "suite": cell.suite, "task": cell.task, "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "seed", "init_state", "success", "length", "failure_reason")}})
+            rows.append({"policy": cell.policy, "suite": cell.suite, "task": cell.task, "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "seed", "init_state", "success", "length", "failure_reason", "error")}, "outcome": episode_outcome(ep)})
     return pd.DataFrame(rows)
 
 

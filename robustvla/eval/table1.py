@@ -37,15 +37,19 @@ def table1_config(profile, policies: list[str], episodes: int | None = None, wor
 
 
 def _pair(eps: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
-    """Episodes both policies finished, side by side (keyed by task and episode index)."""
+    """Episodes both policies finished (success or failure, never an error), side by side
+    (keyed by task and episode index)."""
     key = ["task", "perturbation", "index"]
+    eps = eps[eps.outcome != "error"]
     left = eps[eps.policy == a][key + ["success"]].rename(columns={"success": "a"})
     right = eps[eps.policy == b][key + ["success"]].rename(columns={"success": "b"})
     return left.merge(right, on=key, how="inner")
 
 
-def _row(label: str, modality: str, pairs: pd.DataFrame) -> dict:
+def _row(label: str, modality: str, pairs: pd.DataFrame, errors: pd.DataFrame, a: str, b: str) -> dict:
+    """One table row; ``errors``: the errored episodes of its perturbations (not in the rates)."""
     n = len(pairs)
+    a_err, b_err = int((errors.policy == a).sum()), int((errors.policy == b).sum())
     ka, kb = int(pairs.a.sum()), int(pairs.b.sum())
     test = mcnemar_exact(pairs.a.to_numpy(bool), pairs.b.to_numpy(bool)) if n else {"a_only": 0, "b_only": 0, "p_value": float("nan")}
     (alo, ahi), (blo, bhi) = wilson_interval(ka, n), wilson_interval(kb, n)
@@ -55,6 +59,7 @@ def _row(label: str, modality: str, pairs: pd.DataFrame) -> dict:
         "b_rate": kb / n if n else float("nan"), "b_low": blo, "b_high": bhi,
         "difference": (kb - ka) / n if n else float("nan"),
         "a_only": test["a_only"], "b_only": test["b_only"], "mcnemar_p": test["p_value"],
+        "a_errors": a_err, "b_errors": b_err, "complete": a_err + b_err == 0,
     }
 
 
@@ -63,7 +68,8 @@ def paired_table(root: Path, cells, a: str, b: str) -> pd.DataFrame:
 
     Rates pool the paired episodes over tasks (equal episodes per task, so this is the task
     average); an average row pools every episode of its perturbations, and its McNemar test is
-    over all of them."""
+    over all of them. Errored episodes are left out of every rate and counted in ``a_errors`` /
+    ``b_errors``; a row with one is not ``complete``."""
     from robustvla import perturbations as P
 
     eps = episode_table(root, cells)
@@ -72,15 +78,18 @@ def paired_table(root: Path, cells, a: str, b: str) -> pd.DataFrame:
     pairs = _pair(eps, a, b)
     if pairs.empty:
         raise ValueError(f"no episode was finished by both {a} and {b}")
+    errors = eps[(eps.outcome == "error") & eps.policy.isin([a, b])]
     order = ["clean"] + [n for n in P.names() if n in set(pairs.perturbation)]
-    rows = [_row(p, "clean" if p == "clean" else p.split("/")[0], pairs[pairs.perturbation == p]) for p in order]
+    rows = [_row(p, "clean" if p == "clean" else p.split("/")[0], pairs[pairs.perturbation == p], errors[errors.perturbation == p], a, b) for p in order]
     perturbed = pairs[pairs.perturbation != "clean"]
     modality = perturbed.perturbation.str.split("/").str[0]
+    err_perturbed = errors[errors.perturbation.isin(set(perturbed.perturbation))]
+    err_modality = err_perturbed.perturbation.str.split("/").str[0]
     for m in MODALITIES:
         if (modality == m).any():
-            rows.append(_row(f"average {m}", m, perturbed[modality == m]))
+            rows.append(_row(f"average {m}", m, perturbed[modality == m], err_perturbed[err_modality == m], a, b))
     if len(perturbed):
-        rows.append(_row(f"all {perturbed.perturbation.nunique()} perturbations", "all", perturbed))
+        rows.append(_row(f"all {perturbed.perturbation.nunique()} perturbations", "all", perturbed, err_perturbed, a, b))
     return pd.DataFrame(rows)
 
 
@@ -89,15 +98,19 @@ def _fmt_rate(rate: float, lo: float, hi: float) -> str:
 
 
 def table1_markdown(table: pd.DataFrame, a_label: str, b_label: str) -> str:
-    """The table as markdown: rates with Wilson 95% intervals, difference, McNemar."""
-    head = f"| perturbation | episodes | {a_label} | {b_label} | {b_label} - {a_label} | discordant ({a_label} only / {b_label} only) | McNemar p |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    """The table as markdown: rates with Wilson 95% intervals, difference, McNemar, and the
+    errored episodes left out of the rates (a row with any is marked incomplete)."""
+    head = f"| perturbation | episodes | {a_label} | {b_label} | {b_label} - {a_label} | discordant ({a_label} only / {b_label} only) | McNemar p | errors ({a_label} / {b_label}) |"
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in table.itertuples():
         bold = r.perturbation.startswith(("average", "all "))
         name = f"**{r.perturbation}**" if bold else r.perturbation
+        a_err, b_err = getattr(r, "a_errors", 0), getattr(r, "b_errors", 0)
+        if a_err or b_err:
+            name += " (incomplete)"
         lines.append(
             f"| {name} | {r.episodes} | {_fmt_rate(r.a_rate, r.a_low, r.a_high)} | {_fmt_rate(r.b_rate, r.b_low, r.b_high)} | "
-            f"{100 * r.difference:+.0f} pts | {r.a_only} / {r.b_only} | {r.mcnemar_p:.3g} |"
+            f"{100 * r.difference:+.0f} pts | {r.a_only} / {r.b_only} | {r.mcnemar_p:.3g} | {a_err} / {b_err} |"
         )
     return "\n".join(lines)
 

@@ -92,19 +92,34 @@ def resolve_checkpoint(source: str | Path) -> Path:
         raise FileNotFoundError(f"MLflow run {source} has no checkpoints/last/pretrained_model artifact") from err
 
 
+class CheckpointError(ValueError):
+    """A checkpoint folder that is not a robustvla pi0 checkpoint, or whose files are damaged."""
+
+
 def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_action_steps: int | None = None) -> PolicyRunner:
-    """A trained policy from a checkpoint folder or an MLflow run id, ready for ``rollout``."""
-    from robustvla.policies.pi0 import RobustPI0Policy, load_pre_post_processors
+    """A trained policy from a checkpoint folder or an MLflow run id, ready for ``rollout``.
+
+    Raises :class:`CheckpointError` naming the folder for another policy type (e.g. a lerobot
+    ACT checkpoint) or damaged files (truncated weights, unreadable processor files)."""
+    from robustvla.policies.pi0 import RobustPI0Config, RobustPI0Policy, load_pre_post_processors
 
     from lerobot.configs import PreTrainedConfig
 
     path = resolve_checkpoint(source)
-    cfg = PreTrainedConfig.from_pretrained(path)
+    try:
+        cfg = PreTrainedConfig.from_pretrained(path)
+    except Exception as err:  # noqa: BLE001  draccus/json raise many types for a foreign or damaged config
+        raise CheckpointError(f"{path / 'config.json'} is not a readable policy config ({type(err).__name__}: {err})") from err
+    if not isinstance(cfg, RobustPI0Config):
+        raise CheckpointError(f"{path} holds a {getattr(cfg, 'type', type(cfg).__name__)!r} policy; valid: robustvla_pi0 checkpoints (robustvla train)")
     cfg.device = torch.device(device).type if device is not None else "cpu"
-    policy = RobustPI0Policy.from_pretrained(path, config=cfg)
+    try:
+        policy = RobustPI0Policy.from_pretrained(path, config=cfg)
+        pre, post = load_pre_post_processors(path, device=str(device or "cpu"))
+    except Exception as err:  # noqa: BLE001  safetensors/torch/json errors of damaged files
+        raise CheckpointError(f"checkpoint {path} is damaged or incomplete ({type(err).__name__}: {err})") from err
     if device is not None:
         policy.to(device)
-    pre, post = load_pre_post_processors(path, device=str(device or "cpu"))
     return PolicyRunner(policy, pre, post, seed=seed, n_action_steps=n_action_steps)
 
 
