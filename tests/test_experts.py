@@ -39,6 +39,41 @@ def _episode(env, seed: int, sigma: float = 0.0) -> tuple[bool, int]:
     return False, env.max_episode_steps
 
 
+# sha256 of the first 60 clean actions (float64 bytes) on libero_spatial task 0 from
+# reset_random(env, 3) and perturb_start(env, default_rng(3), 0.05, 0.02), no action noise;
+# recorded with the expert the cpu demonstrations were made with
+GOLDEN_PREFIX60 = "afb0bde950b0ccfae66480f4c417d159f50211b6ea8d164eaa0d7d57868f292b"
+
+
+def test_expert_actions_match_golden_digest(fast_env):
+    import hashlib
+
+    from robustvla.experts import make_expert, perturb_start, reset_random
+
+    reset_random(fast_env, 3)
+    perturb_start(fast_env, np.random.default_rng(3), joint_noise=0.05, object_shift=0.02)
+    expert = make_expert(fast_env)
+    expert.reset()
+    actions = []
+    for _ in range(60):
+        actions.append(np.asarray(expert.act(), dtype=np.float64))
+        fast_env.step(actions[-1])
+    assert hashlib.sha256(np.array(actions).tobytes()).hexdigest() == GOLDEN_PREFIX60
+
+
+def test_expert_config_sets_the_gains(fast_env):
+    from robustvla.experts import ExpertConfig, make_expert, reset_random
+
+    reset_random(fast_env, 0)
+    low = make_expert(fast_env, ExpertConfig(kp_rot=0.15)).act()
+    half = make_expert(fast_env, ExpertConfig(kp_rot=0.075)).act()  # same sim state: act() does not step
+    assert np.all(np.abs(low[3:6]) < 1.0) and np.abs(low[3:6]).max() > 0.01  # turning, unclipped: proportional
+    np.testing.assert_array_equal(half[3:6], low[3:6] / 2)
+    np.testing.assert_array_equal(half[[0, 1, 2, 6]], low[[0, 1, 2, 6]])
+    with pytest.raises(ValueError, match="lost_steps"):
+        ExpertConfig(lost_steps=0)
+
+
 def test_expert_solves_spatial_task0_from_random_reset(fast_env):
     success, steps = _episode(fast_env, seed=3)
     assert success, f"no success in {steps} steps"

@@ -11,7 +11,8 @@ through the phases
 
 ``approach -> descend -> close -> lift -> carry -> lower -> release -> retreat``
 
-and every :meth:`Expert.act` re-reads the state and re-derives its waypoint from it: the grasp
+(:data:`PHASES`; one method of :class:`Expert` each, its tolerances, gains and step limits named
+in :class:`~robustvla.experts.config.ExpertConfig`), and every :meth:`Expert.act` re-reads the state and re-derives its waypoint from it: the grasp
 point follows the object while it is not held, the carry/lower waypoint moves the *held
 object* (not the gripper) over the target, a lost grasp (no contact on both fingers for a few
 steps) sends the expert back to ``approach``, and a release that does not satisfy the goal is
@@ -53,6 +54,7 @@ import mujoco
 import numpy as np
 
 from robustvla.experts import geometry as G
+from robustvla.experts.config import ExpertConfig
 
 # ---------------------------------------------------------------------------- constants
 POS_SCALE = 0.05  # m per unit action (robosuite OSC_POSE default output_max)
@@ -64,21 +66,16 @@ FINGER_HALF_WIDTH = 0.011  # half width of a finger across its closing direction
 FINGER_THICK = 0.027  # finger depth along the closing direction, pad face to outside (m)
 HAND_HALF_LENGTH, HAND_HALF_WIDTH = 0.10, 0.032  # the hand above the fingers (m), measured
 HAND_ABOVE_SITE = 0.031  # the hand's lowest point is this far above the grip site (m), measured
-HAND_CLEARANCE = 0.01  # the hand stays this far above a container's rim (m)
 RIM_PREFERENCE = 0.005  # weight of the rim side preference against finger clearance (m)
 INSIDE_DEPTH = 0.025  # an inside grasp's grip site this far below the rim (m)
 INSIDE_PENALTY = 0.01  # inside grasps are chosen only when they leave this much more room (m)
-APPROACH_RADIUS = 0.07  # the open fingers' reach around the grip site, for path clearance (m)
 MAX_CENTER_GRASP_WIDTH = 0.068  # widest object grasped across its centre (m)
-HOVER = 0.05  # pre-grasp height of the grip site above the object's top (m)
 REACH_XY = 0.74  # grasp points farther than this from the robot base (horizontally) are penalised (m):
 # at grasp height the hand stalled 0.77-0.82 m out (libero_spatial task 6, seeds 19 and 23)
-CARRY_STALL_STEPS = 20  # carry steps without 5 mm of progress before placing short of the target's centre
-CARRY_STALL_TOLERANCE = 0.045  # ... when the held object is this close to it (m)
-APPROACH_STALL_STEPS = 25  # approach steps without 5 mm of progress towards the hover point before the grasp is re-planned (out of reach)
-CARRY_CLEARANCE = 0.04  # held object's bottom above obstacles while carrying (m)
-KP_POS, KP_ROT = 2.0, 1.5  # proportional gains: action = KP * error / scale (error in m / rad)
 WRIST_LIMIT = 2.6  # rad: plan wrist yaws that keep joint 7 inside +-2.6 (its range is +-2.897)
+
+# The phases of one subgoal, in order; ``Expert.act`` runs the current one's step.
+PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
 
 # Predicates the expert handles: a movable object placed on / in a target.
 PICK_PLACE_PREDICATES = ("on", "in")
@@ -227,7 +224,7 @@ class Expert:
 
     env: object
     subgoals: list[Subgoal]
-    max_attempts: int = 4
+    config: ExpertConfig = field(default_factory=ExpertConfig)
     phase: str = field(default="approach", init=False)
     done: bool = field(default=False, init=False)
 
@@ -241,6 +238,7 @@ class Expert:
         self._right = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in self.robot.gripper.important_geoms["right_finger"]])
         self._geoms = {n: G.collision_geoms(self.env, n) for n in list(rs.objects_dict) + list(rs.fixtures_dict)}
         self._base = np.array(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(self.robot.robot_model.root_body)])
+        self._phase_steps = {phase: getattr(self, f"_{phase}") for phase in PHASES}  # phase -> its act() step
         self.reset()
 
     def reset(self) -> None:
@@ -474,17 +472,17 @@ class Expert:
     def _carry_bottom(self, sg: Subgoal, start_xy: np.ndarray, goal_xy: np.ndarray, radius: float, place_bottom: float) -> float:
         """Height the held object's bottom keeps while carried: above every collision geom that
         comes within its radius (+3 cm) of the straight path from ``start_xy`` to ``goal_xy``."""
-        return max(place_bottom, self._path_top(start_xy, goal_xy, radius + 0.03, (sg.obj,))) + CARRY_CLEARANCE
+        return max(place_bottom, self._path_top(start_xy, goal_xy, radius + 0.03, (sg.obj,))) + self.config.carry_clearance
 
     # ------------------------------------------------------------------ control
     def _servo(self, target: np.ndarray, phi: float | None, grip: float, vmax: float = 1.0) -> np.ndarray:
         pos, R = self._eef()
         a = np.zeros(7)
-        a[:3] = np.clip(KP_POS * (target - pos) / POS_SCALE, -vmax, vmax)
+        a[:3] = np.clip(self.config.kp_pos * (target - pos) / POS_SCALE, -vmax, vmax)
         if phi is None:
             phi = self._phi(R)
         err = _axis_angle(_rz(phi) @ _R_DOWN @ R.T)
-        a[3:6] = np.clip(KP_ROT * err / ROT_SCALE, -1.0, 1.0)
+        a[3:6] = np.clip(self.config.kp_rot * err / ROT_SCALE, -1.0, 1.0)
         a[6] = grip
         return a
 
@@ -527,139 +525,198 @@ class Expert:
         return -self._hold()
 
     def _released(self) -> bool:
-        return self._gap() < 0.012 if self._free() == GRIP_CLOSE else self._gap() > GRIPPER_GAP * 0.7
+        c = self.config
+        return self._gap() < c.released_gap if self._free() == GRIP_CLOSE else self._gap() > GRIPPER_GAP * c.released_open_fraction
 
     def _go(self, phase: str) -> None:
         self.phase, self.phase_t = phase, 0
         self._zhist = []
         self._best_xy, self._best_t = np.inf, 0
 
+    def _steps_without_progress(self, err: float, progress: float) -> int:
+        """Phase steps since ``err`` last fell by ``progress`` below its best in this phase."""
+        if err < self._best_xy - progress:
+            self._best_xy, self._best_t = err, self.phase_t
+        return self.phase_t - self._best_t
+
+    def _back_off(self, pos: np.ndarray) -> np.ndarray:
+        """After a failed grasp or a lost hold: up by ``fail_backoff``, gripper open."""
+        return self._servo(pos + [0, 0, self.config.fail_backoff], self.phi, GRIP_OPEN)
+
     def act(self) -> np.ndarray:
-        """The clean action for the current sim state (re-reads the state every call)."""
+        """The clean action for the current sim state (re-reads the state every call): the
+        current phase's step (:data:`PHASES`)."""
         self.t += 1
         self.phase_t += 1
         if self.done or self.index >= len(self.subgoals):
             self.done = True
-            pos, R = self._eef()
+            pos, _R = self._eef()
             return self._servo(pos, None, GRIP_OPEN)
-        sg = self.subgoals[self.index]
+        return self._phase_steps[self.phase](self.subgoals[self.index])
+
+    # ------------------------------------------------------------------ phases (one act() step each)
+    def _grasp_point(self, sg: Subgoal) -> tuple[np.ndarray, np.ndarray]:
+        """Grasp point and hover point of the object now (planning the grasp on first use)."""
+        if self.grasp is None:
+            self.grasp = self._plan_grasp(sg.obj)
+            gp0, _ = self._grasp_target(sg.obj, self.grasp)
+            self.phi = self._choose_phi(self.grasp.direction, [gp0[:2], self._place_target(sg)[0]])
+        gp, _ = self._grasp_target(sg.obj, self.grasp)
+        hover = gp.copy()
+        hover[2] = self._points(sg.obj)[:, 2].max() + self.config.hover
+        return gp, hover
+
+    def _approach(self, sg: Subgoal) -> np.ndarray:
+        """Travel with the fingertips above everything near the way over, then hover over the
+        grasp point, aligned; re-plan the grasp when the hover point cannot be reached."""
+        c = self.config
         pos, R = self._eef()
-        phase = self.phase
+        gp, hover = self._grasp_point(sg)
+        xy_err = np.linalg.norm(gp[:2] - pos[:2])
+        if xy_err > c.travel_xy:
+            top = self._path_top(pos[:2], gp[:2], c.approach_radius, (sg.obj,))
+            hover[2] = max(hover[2], top + c.carry_clearance + FINGER_BELOW_SITE)
+        if xy_err > c.travel_xy and pos[2] < hover[2] - c.rise_first:
+            target = np.array([pos[0], pos[1], hover[2]])  # rise before moving over
+        else:
+            target = hover
+        over = xy_err < c.hover_xy_tolerance and abs(pos[2] - hover[2]) < c.hover_z_tolerance
+        stalled = self._steps_without_progress(float(np.linalg.norm(hover - pos)), c.approach_progress) > c.approach_stall_steps
+        if stalled and (xy_err > c.hover_xy_tolerance or abs(pos[2] - hover[2]) > c.hover_z_tolerance):
+            # the hand cannot get over the grasp point (beyond the arm's reach, or blocked):
+            # another closing direction
+            self._fail(sg)
+            return self._servo(pos, self.phi, self._free())
+        yaw_err = abs(_wrap(self._phi(R) - self.phi))
+        ready = self._gap() < c.closed_gap if self._free() == GRIP_CLOSE else True
+        if over and yaw_err < c.hover_yaw_tolerance and ready:
+            self._go("descend")
+        return self._servo(target, self.phi, self._free())
 
-        if phase in ("approach", "descend", "close"):
-            if self.grasp is None:
-                self.grasp = self._plan_grasp(sg.obj)
-                gp0, _ = self._grasp_target(sg.obj, self.grasp)
-                self.phi = self._choose_phi(self.grasp.direction, [gp0[:2], self._place_target(sg)[0]])
-            gp, _ = self._grasp_target(sg.obj, self.grasp)
-            hover = gp.copy()
-            hover[2] = self._points(sg.obj)[:, 2].max() + HOVER
-            if phase == "approach":
-                # travel with the fingertips above everything near the way over, then hover
-                xy_err = np.linalg.norm(gp[:2] - pos[:2])
-                if xy_err > 0.03:
-                    top = self._path_top(pos[:2], gp[:2], APPROACH_RADIUS, (sg.obj,))
-                    hover[2] = max(hover[2], top + CARRY_CLEARANCE + FINGER_BELOW_SITE)
-                if xy_err > 0.03 and pos[2] < hover[2] - 0.03:
-                    target = np.array([pos[0], pos[1], hover[2]])  # rise before moving over
-                else:
-                    target = hover
-                err = float(np.linalg.norm(hover - pos))
-                if err < self._best_xy - 0.005:
-                    self._best_xy, self._best_t = err, self.phase_t
-                elif self.phase_t - self._best_t > APPROACH_STALL_STEPS and (xy_err > 0.012 or abs(pos[2] - hover[2]) > 0.03):
-                    # the hand cannot get over the grasp point (beyond the arm's reach, or
-                    # blocked): another closing direction
-                    self._fail(sg)
-                    return self._servo(pos, self.phi, self._free())
-                yaw_err = abs(_wrap(self._phi(R) - self.phi))
-                ready = self._gap() < 0.015 if self._free() == GRIP_CLOSE else True
-                if xy_err < 0.012 and abs(pos[2] - hover[2]) < 0.03 and yaw_err < 0.12 and ready:
-                    self._go("descend")
-                return self._servo(target, self.phi, self._free())
-            if phase == "descend":
-                xy_err = np.linalg.norm(gp[:2] - pos[:2])
-                if self.phase_t > 40:  # blocked on the way down: re-plan the grasp
-                    self._fail(sg)
-                    return self._servo(pos + [0, 0, 0.03], self.phi, GRIP_OPEN)
-                if xy_err > 0.03:  # drifted (object pushed or noise): back up and re-approach
-                    self._go("approach")
-                    return self._servo(hover, self.phi, self._free())
-                target = gp.copy()
-                # go down only as fast as the xy error allows
-                target[2] = max(gp[2], min(pos[2], hover[2]) - 0.04) if xy_err > 0.012 else gp[2]
-                if abs(pos[2] - gp[2]) < 0.007 and xy_err < 0.01:
-                    self._go("close")
-                return self._servo(target, self.phi, self._free(), vmax=0.6)
-            # close: hold the grasp point and close
-            if (self.phase_t >= 4 and self._held(sg.obj)) or self.phase_t >= 16:
-                if self._held(sg.obj):
-                    self._begin_hold(sg)
-                    self._go("lift")
-                else:
-                    self._fail(sg)
-                    return self._servo(pos + [0, 0, 0.03], self.phi, GRIP_OPEN)
-            return self._servo(gp, self.phi, self._hold(), vmax=0.3)
+    def _descend(self, sg: Subgoal) -> np.ndarray:
+        """Go down to the grasp point, only as fast as the xy error allows; back to approach on
+        drift, re-plan when blocked."""
+        c = self.config
+        pos, _R = self._eef()
+        gp, hover = self._grasp_point(sg)
+        xy_err = np.linalg.norm(gp[:2] - pos[:2])
+        if self.phase_t > c.descend_max_steps:  # blocked on the way down: re-plan the grasp
+            self._fail(sg)
+            return self._back_off(pos)
+        if xy_err > c.descend_drift_xy:  # drifted (object pushed or noise): back up and re-approach
+            self._go("approach")
+            return self._servo(hover, self.phi, self._free())
+        target = gp.copy()
+        target[2] = max(gp[2], min(pos[2], hover[2]) - c.descend_step) if xy_err > c.descend_slow_xy else gp[2]
+        if abs(pos[2] - gp[2]) < c.grasp_z_tolerance and xy_err < c.grasp_xy_tolerance:
+            self._go("close")
+        return self._servo(target, self.phi, self._free(), vmax=c.descend_speed)
 
-        if phase in ("lift", "carry", "lower"):
-            if not self._held(sg.obj):
-                self.lost += 1
-                if self.lost >= 4:
-                    self._fail(sg)
-                    return self._servo(pos + [0, 0, 0.03], self.phi, GRIP_OPEN)
+    def _close(self, sg: Subgoal) -> np.ndarray:
+        """Hold the grasp point and close; lift once both fingers touch, re-plan when they do not."""
+        c = self.config
+        pos, _R = self._eef()
+        gp, _hover = self._grasp_point(sg)
+        if (self.phase_t >= c.close_min_steps and self._held(sg.obj)) or self.phase_t >= c.close_max_steps:
+            if self._held(sg.obj):
+                self._begin_hold(sg)
+                self._go("lift")
             else:
-                self.lost = 0
-            pts = self._points(sg.obj)
-            bottom = float(pts[:, 2].min())
-            ref = np.array(self.env.sim.data.body_xpos[G.body_id(self.env, sg.obj)])
-            place_xy, place_bottom = self._place_target(sg)
-            carry_z = pos[2] + (self.hold["carry_bottom"] - bottom)
-            obj_err = place_xy - ref[:2]
-            if phase == "lift":
-                target = np.array([self.hold["xy"][0], self.hold["xy"][1], carry_z])
-                if bottom > self.hold["carry_bottom"] - 0.02:
-                    self._go("carry")
-                return self._servo(target, self.phi, self._hold(), vmax=0.8)
-            if phase == "carry":
-                target = np.array([pos[0] + obj_err[0], pos[1] + obj_err[1], carry_z])
-                err = float(np.linalg.norm(obj_err))
-                if err < self._best_xy - 0.005:
-                    self._best_xy, self._best_t = err, self.phase_t
-                elif self.phase_t - self._best_t > CARRY_STALL_STEPS and err < CARRY_STALL_TOLERANCE:
-                    # the arm cannot carry it the last centimetres (edge of its reach): place
-                    # it where it is, off the target's centre but still over it
-                    self.place_tolerance = CARRY_STALL_TOLERANCE
-                if err < max(0.01, self.place_tolerance):
-                    self._go("lower")
-                return self._servo(target, self.phi, self._hold())
-            # lower: keep the object over the target while going down (the hand stays above
-            # the rim of a container: it is wider than most); release on arrival, on contact
-            # with the target, or when the way down is blocked
-            if np.linalg.norm(obj_err) > max(0.03, self.place_tolerance):
-                self._go("carry")
-            z_goal = pos[2] + (place_bottom - bottom)
-            rim = self._container_rim(sg)
-            if rim is not None:
-                z_goal = max(z_goal, rim + HAND_CLEARANCE - HAND_ABOVE_SITE)
-            target = np.array([pos[0] + obj_err[0], pos[1] + obj_err[1], z_goal])
-            owner = self._owner(sg)
-            touching = owner is not None and G.contacts_between(self.env, self._geoms[sg.obj], self._geoms[owner]) > 0
-            stalled = self._stall_ref(pos[2]) and self.phase_t > 12
-            arrived = bottom - place_bottom < 0.006 or pos[2] - z_goal < 0.006
-            if (arrived or touching or stalled) and np.linalg.norm(obj_err) < max(0.015, self.place_tolerance):
-                self.release_z = pos[2]
-                self._go("release")
-            return self._servo(target, self.phi, self._hold(), vmax=0.5)
+                self._fail(sg)
+                return self._back_off(pos)
+        return self._servo(gp, self.phi, self._hold(), vmax=c.close_speed)
 
-        if phase == "release":
-            target = np.array([pos[0], pos[1], self.release_z])
-            if self.phase_t >= 6 and self._released():
-                self._go("retreat")
-            return self._servo(target, self.phi, self._free(), vmax=0.3)
+    def _grasp_lost(self, sg: Subgoal) -> bool:
+        """Count steps without contact on both fingers; after ``lost_steps`` of them the grasp
+        is lost and the subgoal re-planned (True)."""
+        if self._held(sg.obj):
+            self.lost = 0
+            return False
+        self.lost += 1
+        if self.lost >= self.config.lost_steps:
+            self._fail(sg)
+            return True
+        return False
 
-        # retreat: straight up, open; then check the subgoal
-        target = np.array([pos[0], pos[1], self.release_z + 0.10])
-        if pos[2] > self.release_z + 0.06 or self.phase_t >= 15:
+    def _held_object(self, sg: Subgoal, pos: np.ndarray) -> tuple[float, np.ndarray, float, float]:
+        """The held object now: its bottom, its xy error to the place target, the place
+        target's release height, and the grip-site height that puts its bottom at the carry height."""
+        bottom = float(self._points(sg.obj)[:, 2].min())
+        ref = np.array(self.env.sim.data.body_xpos[G.body_id(self.env, sg.obj)])
+        place_xy, place_bottom = self._place_target(sg)
+        carry_z = pos[2] + (self.hold["carry_bottom"] - bottom)
+        return bottom, place_xy - ref[:2], place_bottom, carry_z
+
+    def _lift(self, sg: Subgoal) -> np.ndarray:
+        """Straight up until the held object's bottom is at the carry height."""
+        c = self.config
+        pos, _R = self._eef()
+        if self._grasp_lost(sg):
+            return self._back_off(pos)
+        bottom, _obj_err, _place_bottom, carry_z = self._held_object(sg, pos)
+        target = np.array([self.hold["xy"][0], self.hold["xy"][1], carry_z])
+        if bottom > self.hold["carry_bottom"] - c.lift_margin:
+            self._go("carry")
+        return self._servo(target, self.phi, self._hold(), vmax=c.lift_speed)
+
+    def _carry(self, sg: Subgoal) -> np.ndarray:
+        """Move the held object (not the gripper) over the target at the carry height."""
+        c = self.config
+        pos, _R = self._eef()
+        if self._grasp_lost(sg):
+            return self._back_off(pos)
+        _bottom, obj_err, _place_bottom, carry_z = self._held_object(sg, pos)
+        target = np.array([pos[0] + obj_err[0], pos[1] + obj_err[1], carry_z])
+        err = float(np.linalg.norm(obj_err))
+        if self._steps_without_progress(err, c.carry_progress) > c.carry_stall_steps and err < c.carry_stall_tolerance:
+            # the arm cannot carry it the last centimetres (edge of its reach): place it where
+            # it is, off the target's centre but still over it
+            self.place_tolerance = c.carry_stall_tolerance
+        if err < max(c.carry_xy_tolerance, self.place_tolerance):
+            self._go("lower")
+        return self._servo(target, self.phi, self._hold())
+
+    def _lower(self, sg: Subgoal) -> np.ndarray:
+        """Keep the object over the target while going down (the hand stays above the rim of a
+        container: it is wider than most); release on arrival, on contact with the target, or
+        when the way down is blocked."""
+        c = self.config
+        pos, _R = self._eef()
+        if self._grasp_lost(sg):
+            return self._back_off(pos)
+        bottom, obj_err, place_bottom, _carry_z = self._held_object(sg, pos)
+        if np.linalg.norm(obj_err) > max(c.lower_drift_xy, self.place_tolerance):
+            self._go("carry")
+        z_goal = pos[2] + (place_bottom - bottom)
+        rim = self._container_rim(sg)
+        if rim is not None:
+            z_goal = max(z_goal, rim + c.hand_clearance - HAND_ABOVE_SITE)
+        target = np.array([pos[0] + obj_err[0], pos[1] + obj_err[1], z_goal])
+        owner = self._owner(sg)
+        touching = owner is not None and G.contacts_between(self.env, self._geoms[sg.obj], self._geoms[owner]) > 0
+        stalled = self._stall_ref(pos[2]) and self.phase_t > c.lower_stall_min_steps
+        arrived = bottom - place_bottom < c.lower_arrive_z or pos[2] - z_goal < c.lower_arrive_z
+        if (arrived or touching or stalled) and np.linalg.norm(obj_err) < max(c.release_xy_tolerance, self.place_tolerance):
+            self.release_z = pos[2]
+            self._go("release")
+        return self._servo(target, self.phi, self._hold(), vmax=c.lower_speed)
+
+    def _release(self, sg: Subgoal) -> np.ndarray:
+        """Let go at the release height."""
+        c = self.config
+        pos, _R = self._eef()
+        target = np.array([pos[0], pos[1], self.release_z])
+        if self.phase_t >= c.release_min_steps and self._released():
+            self._go("retreat")
+        return self._servo(target, self.phi, self._free(), vmax=c.release_speed)
+
+    def _retreat(self, sg: Subgoal) -> np.ndarray:
+        """Straight up, open; then check the subgoal: the next one when it holds, a failed
+        placement when it still does not after ``retreat_fail_steps``."""
+        c = self.config
+        pos, _R = self._eef()
+        target = np.array([pos[0], pos[1], self.release_z + c.retreat_height])
+        if pos[2] > self.release_z + c.retreat_check_height or self.phase_t >= c.retreat_check_steps:
             if self._satisfied(sg):
                 self.index += 1
                 self.attempts = 0
@@ -667,16 +724,18 @@ class Expert:
                 self._skip_satisfied()
                 if not self.done:
                     self._start_subgoal()
-            elif self.phase_t >= 25:
+            elif self.phase_t >= c.retreat_fail_steps:
                 self._fail(sg)
         return self._servo(target, self.phi, self._free())
 
     def _stall_ref(self, z: float) -> bool:
-        """True when the gripper has not gone down 5 mm over the last 8 calls (lower phase)."""
+        """True when the gripper has not gone down ``lower_stall_drop`` over the last
+        ``lower_stall_window`` calls (lower phase)."""
+        c = self.config
         hist = self._zhist
         hist.append(z)
-        del hist[:-8]
-        return len(hist) == 8 and hist[0] - hist[-1] < 0.005
+        del hist[: -c.lower_stall_window]
+        return len(hist) == c.lower_stall_window and hist[0] - hist[-1] < c.lower_stall_drop
 
     def _owner(self, sg: Subgoal) -> str | None:
         """The object/fixture the target belongs to (the target itself when it is one)."""
@@ -710,7 +769,7 @@ class Expert:
         if self.grasp is not None and self.phase in ("approach", "descend", "close", "lift"):
             self.failed.append(self.grasp.direction)
         self.attempts += 1
-        if self.attempts >= self.max_attempts:
+        if self.attempts >= self.config.max_attempts:
             self.done = True
             return
         self._start_subgoal()
@@ -720,8 +779,9 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def make_expert(env) -> Expert:
-    """The scripted expert for ``env``'s task; raises :class:`UnsupportedTask` naming why not."""
+def make_expert(env, config: ExpertConfig | None = None) -> Expert:
+    """The scripted expert for ``env``'s task (``config``: its thresholds, default
+    :class:`ExpertConfig`); raises :class:`UnsupportedTask` naming why not."""
     base = getattr(env, "unwrapped", env)
     rs = base.robosuite_env
     objects = set(rs.objects_dict)
@@ -729,4 +789,4 @@ def make_expert(env) -> Expert:
     regions = {name: getattr(site, "parent_name", None) or name for name, site in rs.object_sites_dict.items()}
     init = rs.parsed_problem.get("initial_state", [])
     subgoals = plan_subgoals(base.goal_predicates(), objects, regions, fixtures, init)
-    return Expert(base, subgoals)
+    return Expert(base, subgoals, config or ExpertConfig())
