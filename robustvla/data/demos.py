@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from robustvla.data.features import ACTION_KEY, IMAGE_KEYS, LIBERO_FPS, STATE_KEY, libero_features
+from robustvla.experts.perturb import DEFAULT_JOINT_NOISE, DEFAULT_OBJECT_SHIFT
 from robustvla.profiles import PROJECT_ROOT
 
 MANIFEST = "robustvla_manifest.json"
@@ -53,8 +54,8 @@ class DemoConfig:
     resolution: int = 128
     seed: int = 0  # base seed of the placement / noise draws
     dart_sigma: float = 0.1  # std of the noise added to the executed arm action (labels stay clean)
-    joint_noise: float = 0.05  # std (rad) of the start-joint noise
-    object_shift: float = 0.02  # max xy displacement (m) of each movable object at the start
+    joint_noise: float = DEFAULT_JOINT_NOISE  # std (rad) of the start-joint noise
+    object_shift: float = DEFAULT_OBJECT_SHIFT  # max xy displacement (m) of each movable object at the start
     max_attempts_factor: int = 3  # give up a task after factor * episodes attempts
     fast_visuals: bool = True
     lite: bool = True

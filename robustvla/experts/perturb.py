@@ -34,7 +34,7 @@ import numpy as np
 from robustvla.experts import geometry as G
 
 DEFAULT_JOINT_NOISE = 0.05  # rad, std of the Gaussian added to each arm joint
-DEFAULT_OBJECT_SHIFT = 0.03  # m, radius of the uniform xy displacement of each object
+DEFAULT_OBJECT_SHIFT = 0.02  # m, radius of the uniform xy displacement of each object (the demonstrations' value)
 SETTLE_STEPS = 10
 MAX_SETTLE_STEPS = 60  # a LIBERO random reset can leave an object in the air (it falls on the first steps)
 REST_SPEED = 0.01  # m/s: objects slower than this count as at rest
