@@ -119,6 +119,64 @@ def test_rerendered_frame_equals_live_frame(spatial_env):
         env.lite = False
 
 
+def _stage_synthetic_episodes(staging, lengths=(5, 3), resolution=32):
+    """Staged trajectories and frames as phases 1 and 2a leave them (random content)."""
+    rng = np.random.default_rng(0)
+    for seed, n in enumerate(lengths):
+        name = f"task00_seed{seed}.npz"
+        D._save_npz_atomic(staging / "trajectories" / name, task=0, seed=seed, instruction="put the bowl on the plate",
+                           states=rng.normal(size=(n, 8)).astype(np.float32), actions=rng.uniform(-1, 1, (n, 7)).astype(np.float32))
+        D._save_npz_atomic(staging / "frames" / name, image=rng.integers(0, 256, (n, resolution, resolution, 3), np.uint8),
+                           image2=rng.integers(0, 256, (n, resolution, resolution, 3), np.uint8))
+
+
+@pytest.mark.parametrize("threads", [0, 4])
+def test_writer_stores_the_staged_frames_exactly(tmp_path, threads):
+    """Synchronous and async PNG writing both give back every staged pixel, state and action."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    cfg = tiny_config(episodes=2, resolution=32)
+    _stage_synthetic_episodes(tmp_path / "stage")
+    assert D.write_lerobot_dataset(cfg, tmp_path / "stage", tmp_path / "ds", image_writer_threads=threads) == 8
+    ds = LeRobotDataset("robustvla/test", root=tmp_path / "ds")
+    assert ds.num_episodes == 2 and ds.num_frames == 8
+    i = 0
+    for seed in (0, 1):
+        traj, frames = np.load(tmp_path / "stage/trajectories" / f"task00_seed{seed}.npz"), np.load(tmp_path / "stage/frames" / f"task00_seed{seed}.npz")
+        for t in range(len(traj["actions"])):
+            item = ds[i]
+            for key, cam in zip(D.IMAGE_KEYS, ("image", "image2")):
+                np.testing.assert_array_equal((item[key].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8), frames[cam][t])
+            np.testing.assert_array_equal(item["observation.state"].numpy(), traj["states"][t])
+            np.testing.assert_array_equal(item["action"].numpy(), traj["actions"][t])
+            assert int(item["episode_index"]) == seed and item["task"] == "put the bowl on the plate"
+            i += 1
+    assert not list((tmp_path / "ds").rglob("*.png"))  # every PNG embedded in the parquet, none left behind
+
+
+def test_async_and_synchronous_writers_write_the_same_files(tmp_path):
+    """Byte for byte, except parquet schema metadata (``datasets`` stores a random fingerprint there)."""
+    import pyarrow.parquet as pq
+
+    cfg = tiny_config(episodes=2, resolution=32)
+    _stage_synthetic_episodes(tmp_path / "stage")
+    for threads in (0, 4):
+        D.write_lerobot_dataset(cfg, tmp_path / "stage", tmp_path / f"t{threads}", image_writer_threads=threads)
+    files = sorted(p.relative_to(tmp_path / "t0") for p in (tmp_path / "t0").rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(tmp_path / "t4") for p in (tmp_path / "t4").rglob("*") if p.is_file())
+    assert any(f.suffix == ".parquet" for f in files) and any(f.suffix == ".json" for f in files)
+    for rel in files:
+        if rel.suffix == ".parquet":
+            assert pq.read_table(tmp_path / "t0" / rel).equals(pq.read_table(tmp_path / "t4" / rel)), rel
+        else:
+            assert (tmp_path / "t0" / rel).read_bytes() == (tmp_path / "t4" / rel).read_bytes(), rel
+
+
+def test_writer_rejects_a_negative_thread_count(tmp_path):
+    with pytest.raises(ValueError, match="image_writer_threads must be >= 0"):
+        D.write_lerobot_dataset(tiny_config(), tmp_path / "stage", tmp_path / "ds", image_writer_threads=-1)
+
+
 def test_foreign_lerobot_dataset_of_the_same_schema_loads(tmp_path):
     """The path a real LIBERO dataset in LeRobot format takes (no robustvla manifest)."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset

@@ -227,29 +227,52 @@ def render_frames(cfg: DemoConfig, staging: Path, progress=None) -> list[Path]:
     return out
 
 
-def write_lerobot_dataset(cfg: DemoConfig, staging: Path, building: Path) -> int:
-    """Phase 2b: a fresh LeRobotDataset in ``building`` from the staged episodes; frame count."""
+IMAGE_WRITER_THREADS = 4  # lerobot's async PNG writer; the bytes match a synchronous write
+
+
+def _load_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz``, decompressed once (an ``NpzFile`` decompresses an array
+    again on each ``[key]`` access: per frame, that was most of the writing time)."""
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def write_lerobot_dataset(cfg: DemoConfig, staging: Path, building: Path, image_writer_threads: int = IMAGE_WRITER_THREADS) -> int:
+    """Phase 2b: a fresh LeRobotDataset in ``building`` from the staged episodes; frame count.
+
+    Frames go through lerobot's :class:`~lerobot.datasets.image_writer.AsyncImageWriter`
+    (``image_writer_threads`` threads; 0 writes synchronously), which encodes the PNGs with the
+    same call and compression level, so the dataset is byte-identical either way."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    if image_writer_threads < 0:
+        raise ValueError(f"image_writer_threads must be >= 0 (0: synchronous), got {image_writer_threads}")
     if building.exists():
         shutil.rmtree(building)  # a half-written dataset from a crash: rebuilt from the stage
-    ds = LeRobotDataset.create(repo_id=f"robustvla/{cfg.name}", fps=LIBERO_FPS, features=libero_features(cfg.resolution), root=building, robot_type="panda", use_videos=False)
+    ds = LeRobotDataset.create(
+        repo_id=f"robustvla/{cfg.name}", fps=LIBERO_FPS, features=libero_features(cfg.resolution), root=building,
+        robot_type="panda", use_videos=False, image_writer_threads=image_writer_threads,
+    )
     n = 0
-    for p in _staged_episodes(cfg, staging):
-        traj, frames = np.load(p), np.load(staging / "frames" / p.name)
-        task_text = str(traj["instruction"])
-        for t in range(len(traj["actions"])):
-            ds.add_frame(
-                {
-                    IMAGE_KEYS[0]: frames["image"][t],
-                    IMAGE_KEYS[1]: frames["image2"][t],
-                    STATE_KEY: traj["states"][t],
-                    ACTION_KEY: traj["actions"][t],
-                    "task": task_text,
-                }
-            )
-            n += 1
-        ds.save_episode()
+    try:
+        for p in _staged_episodes(cfg, staging):
+            traj, frames = _load_npz(p), _load_npz(staging / "frames" / p.name)
+            task_text = str(traj["instruction"])
+            for t in range(len(traj["actions"])):
+                ds.add_frame(
+                    {
+                        IMAGE_KEYS[0]: frames["image"][t],
+                        IMAGE_KEYS[1]: frames["image2"][t],
+                        STATE_KEY: traj["states"][t],
+                        ACTION_KEY: traj["actions"][t],
+                        "task": task_text,
+                    }
+                )
+                n += 1
+            ds.save_episode()
+    except BaseException:
+        ds.writer.stop_image_writer()  # no writer threads left behind by a failed build
+        raise
     ds.finalize()
     return n
 
