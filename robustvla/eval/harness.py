@@ -128,7 +128,8 @@ def _cached(key, build: Callable):
 def _base_env(suite: str, task: int, env: EnvSettings):
     from robustvla import envs
 
-    return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals))
+    return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
+                                                                 physics=env.physics, msaa=env.msaa))
 
 
 def _close_cached_envs() -> None:
@@ -379,6 +380,8 @@ def run_cells(
         folder = cell_dir(cell, root)
         _write_json_atomic(folder / "cell.json", cell.to_params())
         found, corrupt = scan_episodes(cell, root)
+        for tmp in (folder / "episodes").glob(".*.tmp"):  # left by a write that was killed: never read
+            tmp.unlink(missing_ok=True)
         for p in corrupt:
             print(f"robustvla: damaged episode record {p}: running that episode again", file=sys.stderr)
         # errored and damaged records are not done: run again; successes and failures are kept
