@@ -10,7 +10,7 @@ writer against the current one, side by side on the same staged episodes.
 indexed the lazily loaded ``.npz`` files once per frame (each index decompresses the whole
 array again) and encoded the PNGs synchronously; the current one is
 :func:`robustvla.data.demos.write_lerobot_dataset` (each array decompressed once, lerobot's
-async image writer). The runs alternate (former, current, former, ...); each writes a fresh
+async image writer; also shown with synchronous PNG writing). The runs alternate (former, current, former, ...); each writes a fresh
 dataset. Both datasets are checked to be the same: every file byte for byte, except that a
 parquet file is compared as its table (the schema metadata of ``datasets`` holds a random
 fingerprint that differs between any two builds, so the manifest's content hash does too), and
@@ -123,7 +123,8 @@ def main() -> None:
             print(f"staged {args.episodes} episodes in {time.perf_counter() - t0:.0f} s")
         else:
             staging, cfg = args.staging, config_of(args.staging, args.episodes)
-        writers = {"before": write_as_before, "current": D.write_lerobot_dataset}
+        writers = {"before": write_as_before, "current": D.write_lerobot_dataset,
+                   "current, synchronous PNGs": lambda c, s, b: D.write_lerobot_dataset(c, s, b, image_writer_threads=0)}
         times: dict[str, list[float]] = {k: [] for k in writers}
         frames = 0
         for r in range(args.repeats):
