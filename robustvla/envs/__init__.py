@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from robustvla.envs.libero_env import (
     CAMERAS,
+    PHYSICS,
     SUITE_MAX_STEPS,
     LiberoEnv,
     check_task,
@@ -20,8 +21,8 @@ from robustvla.envs.perturbed import PerturbedEnv
 
 def make(suite: str = "libero_spatial", task: int = 0, **kwargs) -> LiberoEnv:
     """Build a LIBERO task env. ``kwargs``: resolution, cameras, render_every, lite,
-    fast_visuals, max_episode_steps, settle_steps (see :class:`LiberoEnv`)."""
+    fast_visuals, msaa, physics, max_episode_steps, settle_steps (see :class:`LiberoEnv`)."""
     return LiberoEnv(suite=suite, task=task, **kwargs)
 
 
-__all__ = ["CAMERAS", "SUITE_MAX_STEPS", "LiberoEnv", "PerturbedEnv", "check_task", "init_states", "make", "num_tasks", "suites", "task_instruction"]
+__all__ = ["CAMERAS", "PHYSICS", "SUITE_MAX_STEPS", "LiberoEnv", "PerturbedEnv", "check_task", "init_states", "make", "num_tasks", "suites", "task_instruction"]

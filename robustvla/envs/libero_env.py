@@ -15,7 +15,13 @@ Fast path (on this CPU rendering dominates): images are rendered only on steps w
 ``step_count % render_every == 0`` (the observation has no ``pixels`` key on other steps,
 ``info["rendered"]`` says which); ``lite=True`` turns shadows and reflections off;
 ``fast_visuals=True`` swaps the heaviest visual meshes for decimated copies
-(:mod:`robustvla.envs.fast_visuals`); resets never reload the model (``hard_reset=False``).
+(:mod:`robustvla.envs.fast_visuals`); ``msaa=False`` renders without the offscreen buffer's
+multisampling (MuJoCo's ``vis.quality.offsamples``, 4 by default); resets never reload the
+model (``hard_reset=False``).
+
+Physics: ``physics="lean"`` steps with :class:`robustvla.envs.lean_physics.LeanStepper`
+(robosuite's control step with one forward per substep instead of three; the same states,
+bit for bit), ``physics="robosuite"`` with robosuite's own ``env.step``.
 
 Example:
     >>> import robustvla.envs as envs
@@ -49,6 +55,16 @@ CAMERAS = {"image": "agentview", "image2": "robot0_eye_in_hand"}  # lerobot key 
 SETTLE_STEPS = 10
 NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 MAX_INSTRUCTION_LEN = 512
+PHYSICS = ("lean", "robosuite")  # control loops: robustvla's lean one, robosuite's own
+
+
+def check_physics(physics: str) -> str:
+    """Raise ``ValueError`` naming the valid loops when ``physics`` is not one of them."""
+    if physics not in PHYSICS:
+        raise ValueError(f"unknown physics {physics!r}; valid: {list(PHYSICS)}")
+    return physics
+
+
 
 
 @functools.cache
@@ -123,6 +139,8 @@ class LiberoEnv(gym.Env):
         max_episode_steps: int | None = None,
         settle_steps: int = SETTLE_STEPS,
         bddl_file: str | None = None,
+        physics: str = "lean",
+        msaa: bool = True,
     ):
         super().__init__()
         check_task(suite, task)
@@ -133,6 +151,8 @@ class LiberoEnv(gym.Env):
             raise ValueError(f"unknown cameras {unknown}; valid cameras: {list(CAMERAS)}")
         if int(render_every) < 1:
             raise ValueError(f"render_every must be >= 1, got {render_every}")
+        self.physics = check_physics(physics)
+        self.msaa = bool(msaa)
         self.suite, self.task_id = suite, int(task)
         self.resolution, self.cameras = int(resolution), tuple(cameras)
         self.render_every, self.lite, self.fast_visuals = int(render_every), bool(lite), bool(fast_visuals)
@@ -183,7 +203,18 @@ class LiberoEnv(gym.Env):
             env.env.set_xml_processor(simplify_visual_meshes)
             env.env.reset_from_xml_string(env.env.model.get_xml())
         env.reset()
+        self._offsamples = int(env.env.sim.model._model.vis.quality.offsamples)  # the model's own MSAA
+        self._lean = None
+        if self.physics == "lean":
+            self._lean = self._lean_stepper(env.env)  # fails here on a set-up it cannot step
+        self._apply_msaa(env.env.sim)
         return env
+
+    @staticmethod
+    def _lean_stepper(rs_env):
+        from robustvla.envs.lean_physics import LeanStepper  # imports robosuite's controllers
+
+        return LeanStepper(rs_env)
 
     @property
     def robosuite_env(self):
@@ -204,6 +235,22 @@ class LiberoEnv(gym.Env):
         on = 0 if self.lite else 1
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = on
         ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = on
+        self._apply_msaa(self.sim)
+
+    def _apply_msaa(self, sim) -> None:
+        """Give the offscreen buffer the samples ``msaa`` asks for (rebuilt only on a change).
+
+        Applied at build time too, so every frame of the env (segmentation renders included)
+        is drawn with the same buffer, whatever rendered first."""
+        samples = self._offsamples if self.msaa else 0
+        sim.model._model.vis.quality.offsamples = samples
+        ctx = sim._render_context_offscreen
+        if ctx is not None and getattr(ctx, "_robustvla_offsamples", self._offsamples) != samples:
+            ctx.gl_ctx.make_current()
+            ctx.con.free()
+            ctx._set_mujoco_context_and_buffers()
+        if ctx is not None:
+            ctx._robustvla_offsamples = samples
 
     # ------------------------------------------------------------------ observing
     def render_cameras(self) -> dict[str, np.ndarray]:
@@ -321,7 +368,7 @@ class LiberoEnv(gym.Env):
         self.init_state_index = None if init_state is None else int(init_state)
         self._reset_controllers()
         for _ in range(self.settle_steps):
-            self._rs.step(NOOP_ACTION)
+            self._control_step(NOOP_ACTION)
         self.step_count = 0
         self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}
         info = {"success": False, "is_success": False, "rendered": True, "step": 0, "init_state": self.init_state_index}
@@ -337,12 +384,22 @@ class LiberoEnv(gym.Env):
         self.sim.data.qacc_warmstart[:] = 0
         self.sim.forward()
 
+    def _control_step(self, action: np.ndarray) -> None:
+        """One control step of the simulator with the loop ``physics`` names (read every step)."""
+        check_physics(self.physics)
+        if self.physics == "lean":
+            if self._lean is None:
+                self._lean = self._lean_stepper(self.robosuite_env)
+            self._lean.step(action)
+        else:
+            self._rs.step(action)
+
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (7,):
             raise ValueError(f"expected a 7-d action, got shape {action.shape}")
         t0 = time.perf_counter()
-        self._rs.step(np.clip(action, -1.0, 1.0))
+        self._control_step(np.clip(action, -1.0, 1.0))
         self.timers["physics_seconds"] += time.perf_counter() - t0
         self.step_count += 1
         success = self.check_success()

@@ -98,6 +98,14 @@ class EnvSettings:
     fast_visuals: bool = True
     n_action_steps: int = 5
     max_steps: int | None = None  # default: the suite's LIBERO limit
+    physics: str = "lean"  # control loop, "lean" or "robosuite" (the same states, bit for bit)
+    msaa: bool = True  # the offscreen buffer's 4x multisampling (off: other frames, another cell)
+
+    def __post_init__(self):
+        from robustvla.envs.libero_env import check_physics
+
+        check_physics(self.physics)
+
 
 
 @dataclass(frozen=True)
