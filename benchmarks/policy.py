@@ -61,7 +61,7 @@ def measure_one(size: str, batch_size: int, repeats: int) -> dict:
     """Train-step time and peak memory of one (size, batch) in this process; inference latency."""
     torch.set_num_threads(1)
     from robustvla.policies import make_policy
-    from robustvla.robust.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
+    from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
 
     torch.manual_seed(0)
     policy = make_policy(size, chunk_size=10, n_action_steps=5).train()
@@ -138,7 +138,7 @@ def vision_probe(seconds: float, episodes: int, length: int, batch_size: int, si
     torch.set_num_threads(1)
     from robustvla.policies.fake_data import make_fake_dataset
     from robustvla.robust.data import InMemoryDemos
-    from robustvla.robust.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
+    from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
     from robustvla.robust.trainer import TrainArgs, build_policy
 
     root = Path(tempfile.gettempdir()) / f"robustvla-probe-{episodes}x{length}"

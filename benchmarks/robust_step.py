@@ -57,7 +57,7 @@ def _setup(size: str, b: int):
 
 
 def _step(policy, batch, opt, method, g, b):
-    from robustvla.robust.flow_matching import sample_flow_noise_time
+    from robustvla.policies.pi0.flow_matching import sample_flow_noise_time
 
     noise, t = sample_flow_noise_time(policy, b, generator=g)
     opt.zero_grad(set_to_none=True)

@@ -12,7 +12,7 @@ from robustvla.policies.pi0 import SHARED_MODULES, RobustPI0Config, RobustPI0Pol
 from robustvla.policies.pi0.compat import build_lerobot_pi0
 from robustvla.policies.pi0.modeling import LEROBOT_LANGUAGE_MODULES, LEROBOT_VISION_MODULES
 from robustvla.robust.data import InMemoryDemos
-from robustvla.robust.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
+from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
 from robustvla.robust.trainer import TrainArgs, build_policy
 
 torch.set_num_threads(1)
@@ -174,7 +174,7 @@ def test_prefix_is_computed_once_and_reused():
 
 
 def test_loss_averages_real_dims_over_non_padded_steps():
-    from robustvla.robust.flow_matching import interpolate
+    from robustvla.policies.pi0.flow_matching import interpolate
 
     torch.manual_seed(0)
     policy = make_policy("tiny-lerobot", chunk_size=10, n_action_steps=5)  # 7-d actions padded to 32
@@ -190,7 +190,7 @@ def test_loss_averages_real_dims_over_non_padded_steps():
 
 def test_time_sampler_is_lerobots_and_seeded():
     cfg = make_pi0_config("tiny")
-    from robustvla.robust.flow_matching import sample_time
+    from robustvla.policies.pi0.flow_matching import sample_time
 
     a = sample_time(cfg, 20000, torch.Generator().manual_seed(3))
     b = sample_time(cfg, 20000, torch.Generator().manual_seed(3))

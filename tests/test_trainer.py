@@ -13,12 +13,16 @@ import pytest
 import torch
 
 from robustvla.policies.fake_data import make_fake_dataset
-from robustvla.robust.data import InMemoryDemos, random_shift
+from robustvla.robust.data import InMemoryDemos, normalized_per_raw, random_shift
 from robustvla.robust.methods import METHODS, register_method
-from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, train
+from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, TrainState, train
 
 torch.set_num_threads(1)
 PROJECT = Path(__file__).resolve().parent.parent
+# checkpoints/last of a run written by the trainer before TrainState (tiny, 4 steps, stopped after
+# its step-2 checkpoint), and that run's uninterrupted loss curve
+LEGACY_CHECKPOINT = Path(__file__).resolve().parent / "data" / "legacy_checkpoint_tiny"
+LEGACY_LOSSES = [3.4107396602630615, 2.081810474395752, 2.3055951595306396, 1.7828526496887207]
 
 
 @pytest.fixture(scope="module")
@@ -202,3 +206,81 @@ def test_init_from_starts_a_fine_tune_from_the_checkpoint(fake_path, store, tmp_
     assert "train.init_from" not in mlflow.get_run(base.run_id).data.params
     with pytest.raises(ValueError, match="does not fit this policy"):
         train(_args(fake_path, steps=2, size="tiny-vit", init_from=str(base.checkpoint_dir)), progress=False, out_dir=tmp_path / "bad")
+
+
+def test_baseline_run_identity_is_unchanged():
+    """The cpu baseline is looked up by this hash: new TrainArgs fields must leave it as it was."""
+    from robustvla import pipeline
+    from robustvla.track.mlflow_runs import params_hash
+
+    args = pipeline.train_args("cpu", "/data/demos/some_dataset")
+    assert args.identity() == {
+        "dataset": "/data/demos/some_dataset", "policy": "pi0", "size": "small", "method": "baseline", "steps": 20000, "batch_size": 64, "seed": 0,
+        "profile": "cpu", "chunk_size": 10, "n_action_steps": 5, "num_inference_steps": 10, "normalization": "MEAN_STD", "lr": 0.0003, "min_lr": 3e-05,
+        "warmup_steps": 500, "betas": (0.9, 0.95), "eps": 1e-08, "weight_decay": 0.01, "grad_clip": 1.0, "ema_decay": 0.999, "shift_px": None,
+        "checkpoint_every": 1000, "log_every": 10,
+    }
+    assert params_hash(args.identity()) == "c3c3a0ec126d6325"
+    tune = pipeline.train_args("cpu", "/data/demos/some_dataset", method="robustvla", steps=2000, init_from="mlflow:abc", lr=1e-4, min_lr=1e-5, warmup_steps=200)
+    assert params_hash(tune.identity()) == "623e3b793586089a"
+    assert dataclasses.replace(args, arm_gap_every=50).identity()["arm_gap_every"] == 50  # a non-default setting keys the run
+
+
+def test_checkpoints_written_before_train_state_still_resume_and_initialise(store, tmp_path):
+    import mlflow
+    from safetensors.torch import load_file
+
+    legacy = torch.load(LEGACY_CHECKPOINT / "training_state.pt", weights_only=False)
+    fake = tmp_path / "fake"
+    make_fake_dataset(fake, episodes=2, length=16, resolution=32)  # the data that run trained on
+    args = TrainArgs(dataset=str(fake), size="tiny", steps=4, batch_size=4, checkpoint_every=2, log_every=1, warmup_steps=1, profile="smoke")
+
+    def stop(step, metrics):
+        raise KeyboardInterrupt("simulated kill before the first checkpoint")
+
+    with pytest.raises(KeyboardInterrupt):
+        train(args, progress=False, callback=stop, out_dir=tmp_path / "run")
+    (run,) = mlflow.search_runs(search_all_experiments=True, output_format="list")
+    mlflow.MlflowClient().log_artifacts(run.info.run_id, str(LEGACY_CHECKPOINT), artifact_path="checkpoints/last")  # the old run's last checkpoint
+    seen = []
+    resumed = train(args, progress=False, out_dir=tmp_path / "run", callback=lambda s, m: seen.append(s))
+    assert resumed.run_id == run.info.run_id and resumed.resumed_from == 2 and seen == [3, 4]
+    if not torch.cuda.is_available():  # the recorded curve is the CPU's
+        assert resumed.losses == pytest.approx(LEGACY_LOSSES, rel=1e-6)
+    # what TrainState writes has the old checkpoint's keys
+    written = torch.load(tmp_path / "run" / "last" / "training_state.pt", weights_only=False)
+    assert set(written) == set(legacy) and written["step"] == 4 and written["losses"][:2] == legacy["losses"]
+    # init_from the old pretrained_model: lr 1e-12 cannot move the weights measurably
+    tuned = train(dataclasses.replace(args, steps=2, lr=1e-12, min_lr=1e-13, init_from=str(LEGACY_CHECKPOINT / "pretrained_model")), progress=False, out_dir=tmp_path / "ft")
+    w0, w1 = load_file(str(LEGACY_CHECKPOINT / "pretrained_model" / "model.safetensors")), _weights(tuned.checkpoint_dir)
+    assert w0.keys() == w1.keys() and all(torch.allclose(w0[k], w1[k], rtol=0, atol=1e-9) for k in w0)
+
+
+def test_train_state_round_trips_every_part(fake_path):
+    from robustvla.data import open_dataset
+    from robustvla.robust.methods import get_method
+    from robustvla.robust.trainer import build_policy
+
+    args = _args(fake_path, method="robustvla")
+    demos = InMemoryDemos(open_dataset(fake_path), chunk_size=args.chunk_size, resolution=32)
+    policy, _, _ = build_policy(args, demos)
+    method = get_method("robustvla", arms=("observation/gaussian",))
+    a = TrainState.create(args, policy, len(demos), method)
+    a.sampler.next(), a.noise_gen.seed(), method.balancer.update(0, 0.5), method.generator.manual_seed(9)
+    a.step, a.losses = 7, [1.0, 0.5]
+    policy2, _, _ = build_policy(dataclasses.replace(args, seed=1), demos)
+    b = TrainState.create(dataclasses.replace(args, seed=1), policy2, len(demos), get_method("robustvla", arms=("observation/gaussian",)))
+    b.load_state_dict(a.state_dict())
+    assert b.step == 7 and b.losses == [1.0, 0.5] and b.sampler.pos == a.sampler.pos and torch.equal(b.sampler.perm, a.sampler.perm)
+    assert torch.equal(b.noise_gen.get_state(), a.noise_gen.get_state()) and torch.equal(b.data_gen.get_state(), a.data_gen.get_state())
+    assert torch.equal(b.method.generator.get_state(), method.generator.get_state()) and b.method.balancer.counts == [1]
+    assert all(torch.equal(v, policy.state_dict()[k]) for k, v in policy2.state_dict().items())
+    assert set(a.state_dict()) == {"step", "losses", "torch_rng", "model", "optimizer", "scheduler", "ema", "data_gen", "noise_gen", "sampler", "method"}
+
+
+def test_action_units_follow_the_normalisation():
+    stats = {"std": [0.5, 0.1], "q01": [-1.0, 0.0], "q99": [1.0, 0.5]}
+    assert normalized_per_raw(stats, "MEAN_STD").tolist() == pytest.approx([2.0, 10.0])
+    assert normalized_per_raw(stats, "QUANTILES").tolist() == pytest.approx([1.0, 4.0])
+    with pytest.raises(ValueError, match="MEAN_STD or QUANTILES"):
+        normalized_per_raw(stats, "MINMAX")

@@ -1,20 +1,18 @@
-"""Training: the flow-matching loss (per sample, prefix reusable), methods by name, the trainer."""
+"""Training: methods by name (the baseline, RobustVLA and its ablations) and the trainer.
 
-from robustvla.robust.flow_matching import interpolate, masked_flow_error, per_sample_flow_matching_loss, sample_flow_noise_time, sample_time
+pi0's flow-matching loss itself lives with the policy (:mod:`robustvla.policies.pi0.flow_matching`).
+"""
+
 from robustvla.robust.methods import METHODS, get_method, register_method
-from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, TrainResult, train
+from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, TrainResult, TrainState, train
 
 __all__ = [
     "METHODS",
     "NonFiniteLossError",
     "TrainArgs",
     "TrainResult",
+    "TrainState",
     "get_method",
-    "interpolate",
-    "masked_flow_error",
-    "per_sample_flow_matching_loss",
     "register_method",
-    "sample_flow_noise_time",
-    "sample_time",
     "train",
 ]

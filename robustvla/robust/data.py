@@ -124,7 +124,7 @@ class InMemoryDemos:
 
 def resize_uint8(images: Tensor, resolution: int) -> Tensor:
     """(N,3,H,W) uint8 -> resolution x resolution with lerobot's resize-with-pad (as at inference)."""
-    from lerobot.policies.common.vla_utils import resize_with_pad_torch
+    from lerobot.policies.common.vla_utils import resize_with_pad_torch  # heavy (loads transformers); only non-native resolutions need it
 
     out = []
     for i in range(0, len(images), 512):
@@ -144,3 +144,20 @@ def random_shift(images: Tensor, pad: int, generator: torch.Generator | None = N
     flat = images.reshape(n, c, h * w)
     index = (rows[:, :, None] * w + cols[:, None, :]).reshape(n, 1, h * w).expand(n, c, h * w)
     return torch.gather(flat, 2, index).reshape(n, c, h, w)
+
+
+def normalized_per_raw(stats: dict, mode: str, eps: float = 1e-8) -> Tensor:
+    """(D,) normalised units per raw unit of each dim under lerobot's normalisation ``mode`` and
+    the dataset's ``stats`` of that feature: ``1 / (std + eps)`` for MEAN_STD, ``2 / (q99 - q01)``
+    for QUANTILES (lerobot's ``NormalizerProcessorStep``; a zero range counts as ``eps``).
+
+    Example:
+        >>> normalized_per_raw({"std": [0.5, 2.0]}, "MEAN_STD").tolist()
+        [2.0, 0.5]
+    """
+    if mode == "MEAN_STD":
+        return 1.0 / (torch.as_tensor(stats["std"], dtype=torch.float32) + eps)
+    if mode == "QUANTILES":
+        span = torch.as_tensor(stats["q99"], dtype=torch.float32) - torch.as_tensor(stats["q01"], dtype=torch.float32)
+        return 2.0 / torch.where(span == 0, torch.full_like(span, eps), span)
+    raise ValueError(f"normalisation mode must be MEAN_STD or QUANTILES, got {mode!r}")

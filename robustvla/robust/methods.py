@@ -1,10 +1,14 @@
 """Training methods by name: ``method.objective(policy, batch, noise, time) -> dict of losses``.
 
 ``loss`` in the returned dict is what the optimiser minimises; every other entry is a component
-logged by name (``train/<name>``). ``baseline`` is the plain flow-matching loss; the robust
-objectives of a later issue register here too and build on
-:func:`robustvla.robust.flow_matching.per_sample_flow_matching_loss` (the prefix it takes can be
-computed once with ``policy.encode_prefix(batch)`` and reused across suffix passes).
+logged by name (``train/<name>``). ``baseline`` is the plain flow-matching loss (pi0's own, from
+:mod:`robustvla.policies.pi0.flow_matching`).
+
+Optional hooks the trainer calls when a method has them: ``params()`` (hyperparameters, part of
+the run's identity), ``reseed(seed)`` (every step, from the checkpointed noise generator),
+``state_dict()``/``load_state_dict()`` (checkpointed with the model), ``set_action_units(per_raw)``
+(the dataset's normalised units per raw action unit) and ``arm_gaps(...)`` (per-arm loss gaps,
+logged every ``TrainArgs.arm_gap_every`` steps).
 
 Example:
     >>> sorted(METHODS)
@@ -16,7 +20,7 @@ Example:
 
 The robust methods (paper section 4 and Table 1's ablations) are in
 :mod:`robustvla.robust.robust_methods`; their keyword arguments (``lambda_in``, ``lambda_out``,
-``eps_out``, ``steps_out``, ...) default to the paper's values.
+``eps_out``, ``action_eps_space``, ``ucb_window_over``, ...) default to the paper's values.
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ from typing import Protocol
 
 from torch import Tensor
 
-from robustvla.robust.flow_matching import per_sample_flow_matching_loss
+from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss
+from robustvla.robust.robust_methods import DomainRandomisation, RobustObjective
 
 
 class Method(Protocol):
@@ -58,9 +63,6 @@ class Baseline:
 
 
 # ---- RobustVLA and its ablations (paper Table 1); see robustvla.robust.robust_methods
-from robustvla.robust.robust_methods import DomainRandomisation, RobustObjective  # noqa: E402
-
-
 @register_method("robustvla")
 @dataclass
 class RobustVLA(RobustObjective):

@@ -22,8 +22,13 @@ same step as one process on the whole batch. ``batch_size`` is the global batch.
 Checkpoint layout (MLflow artifacts of the run): ``checkpoints/step_XXXXXXX/pretrained_model``
 (EMA weights, lerobot ``save_pretrained`` layout: config.json, model.safetensors, pre/post-
 processor json + normalisation stats, train_config.json) for every checkpoint, and
-``checkpoints/last/`` = the latest ``pretrained_model`` plus ``training_state.pt`` (raw weights,
-optimiser, scheduler, EMA, generators, sampler position, loss history).
+``checkpoints/last/`` = the latest ``pretrained_model`` plus ``training_state.pt``
+(:class:`TrainState`: raw weights, optimiser, scheduler, EMA, generators, sampler position, the
+method's state, loss history).
+
+Methods over input arms (``robustvla``, its ablations, ``dr``) also score every arm on the step's
+batch every ``arm_gap_every`` steps (no PGD, its own generator: training is unchanged) and log each
+arm's raw loss gap as ``arm_gap/<arm>``.
 """
 
 from __future__ import annotations
@@ -37,15 +42,37 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import mlflow
 import torch
+from accelerate import Accelerator
+from accelerate.utils import DistributedDataParallelKwargs, broadcast_object_list
+from lerobot.configs import NormalizationMode
+from lerobot.processor import DeviceProcessorStep
+from mlflow.entities import Metric
+from safetensors.torch import load_file
 from torch import nn
+from tqdm.auto import tqdm
+
+from robustvla.data import open_dataset
+from robustvla.policies.loading import policy_version, resolve_checkpoint
+from robustvla.policies.pi0 import RobustPI0Policy, make_pi0_config, make_pi0_pre_post_processors
+from robustvla.policies.pi0.configuration import libero_policy_features
+from robustvla.policies.pi0.flow_matching import sample_flow_noise_time
+from robustvla.policies.pi0.sizes import get_size
+from robustvla.profiles import PROJECT_ROOT, get_profile
+from robustvla.robust.data import InMemoryDemos, normalized_per_raw
+from robustvla.robust.methods import get_method
+from robustvla.robust.robust_methods import arm_short
+from robustvla.track import experiment_name, setup_mlflow, start_run
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, params_hash
 
 TRAIN_KIND = "train"
 RESUMABLE_STATUSES = ("RUNNING", "FAILED", "KILLED")
+ARM_GAP_EVERY = 100
 
 
 @dataclass
@@ -62,7 +89,7 @@ class TrainArgs:
     profile: str = "cpu"  # names the MLflow experiment robustvla/<profile>/train
     init_from: str | None = None  # fine-tune: a checkpoint folder, run id or mlflow:<run id> whose (EMA) weights start the run
     # policy
-    chunk_size: int = 10  # H, actions per query (issue 4's reference: 10)
+    chunk_size: int = 10  # H, actions per query
     n_action_steps: int = 5  # executed per query at evaluation
     num_inference_steps: int = 10  # Euler steps (lerobot pi0 default)
     normalization: str = "MEAN_STD"  # state/action: MEAN_STD (lerobot pi0) or QUANTILES (lerobot pi05)
@@ -79,13 +106,18 @@ class TrainArgs:
     # bookkeeping
     checkpoint_every: int = 1000
     log_every: int = 10
+    arm_gap_every: int = ARM_GAP_EVERY  # methods over input arms: log every arm's loss gap every N steps (0: never)
     run_name: str | None = None
 
     def identity(self) -> dict:
+        """The params that key the run. Fields added after the first runs leave it when at their
+        default, so those runs keep their keys."""
         d = dataclasses.asdict(self)
         d.pop("run_name")
         if d["init_from"] is None:  # runs from scratch keep the params they had before fine-tuning existed
             d.pop("init_from")
+        if d["arm_gap_every"] == ARM_GAP_EVERY:
+            d.pop("arm_gap_every")
         return d
 
 
@@ -165,18 +197,81 @@ class EpochSampler:
         self.perm, self.pos, self.epoch = s["perm"], s["pos"], s["epoch"]
 
 
+class _GeneratorState:
+    """A ``torch.Generator`` behind ``state_dict``/``load_state_dict``."""
+
+    def __init__(self, generator: torch.Generator):
+        self.generator = generator
+
+    def state_dict(self) -> torch.Tensor:
+        return self.generator.get_state()
+
+    def load_state_dict(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state)
+
+
+@dataclass
+class TrainState:
+    """Everything a run needs to go on exactly where it stopped: the step, the loss history and
+    the stateful objects. ``state_dict()`` is the checkpoint's ``training_state.pt``; its keys are
+    those of the first checkpoints, so they still load. The method's state (e.g. the UCB
+    balancer) is there when the method has one."""
+
+    policy: nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    ema: EMA
+    data_gen: torch.Generator  # batch order and random shifts
+    noise_gen: torch.Generator  # flow noise and times, and the method's per-step seed
+    sampler: EpochSampler
+    method: object = None
+    step: int = 0
+    losses: list[float] = field(default_factory=list)
+
+    @classmethod
+    def create(cls, args: TrainArgs, policy: nn.Module, num_frames: int, method=None) -> "TrainState":
+        """A fresh state: AdamW + lerobot pi0's warmup/cosine schedule, the weights' EMA, two
+        generators seeded from ``args.seed`` and the first epoch's permutation."""
+        params = [p for p in policy.parameters() if p.requires_grad]
+        optimizer = torch.optim.AdamW(params, lr=args.lr, betas=tuple(args.betas), eps=args.eps, weight_decay=args.weight_decay)
+        scheduler = policy.config.get_scheduler_preset().build(optimizer, args.steps)
+        ema = EMA(policy, args.ema_decay)
+        data_gen = torch.Generator().manual_seed(args.seed)
+        noise_gen = torch.Generator().manual_seed(args.seed + 1)
+        return cls(policy, optimizer, scheduler, ema, data_gen, noise_gen, EpochSampler(num_frames, args.batch_size, data_gen), method)
+
+    def _parts(self) -> dict:
+        """Name in ``training_state.pt`` -> the object whose ``state_dict`` is stored there."""
+        parts = {"model": self.policy, "optimizer": self.optimizer, "scheduler": self.scheduler, "ema": self.ema,
+                 "data_gen": _GeneratorState(self.data_gen), "noise_gen": _GeneratorState(self.noise_gen), "sampler": self.sampler}
+        if hasattr(self.method, "state_dict"):
+            parts["method"] = self.method
+        return parts
+
+    def state_dict(self) -> dict:
+        return {"step": self.step, "losses": list(self.losses), "torch_rng": torch.get_rng_state(), **{k: p.state_dict() for k, p in self._parts().items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, part in self._parts().items():
+            if name != "method" or name in state:  # a method's state is optional (the baseline has none)
+                part.load_state_dict(state[name])
+        self.step, self.losses = state["step"], list(state["losses"])
+        if "torch_rng" in state:
+            torch.set_rng_state(state["torch_rng"])
+
+    def save(self, path: Path) -> None:
+        torch.save(self.state_dict(), path)
+
+    def load(self, path: Path) -> None:
+        self.load_state_dict(torch.load(path, weights_only=False))
+
+
 def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     """(policy, preprocessor, postprocessor) for ``args`` with the stats of ``demos``."""
-    from lerobot.configs import NormalizationMode
-
-    from robustvla.policies.pi0 import RobustPI0Policy, make_pi0_config, make_pi0_pre_post_processors
-
     if args.policy != "pi0":
         raise ValueError(f"unknown policy {args.policy!r}; valid policies: pi0")
     if args.normalization not in ("MEAN_STD", "QUANTILES"):
         raise ValueError(f"normalization must be MEAN_STD or QUANTILES, got {args.normalization!r}")
-    from robustvla.policies.pi0.configuration import libero_policy_features
-
     inputs, outputs = libero_policy_features(demos.resolution, demos.image_keys)
     mode = NormalizationMode[args.normalization]
     config = make_pi0_config(
@@ -189,8 +284,6 @@ def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     stats = {k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in demos.stats[k].items()} for k in ("observation.state", "action")}
     policy = RobustPI0Policy(config).to(device)
     pre, post = make_pi0_pre_post_processors(config, stats)
-    from lerobot.processor import DeviceProcessorStep
-
     for i, step in enumerate(pre.steps):  # this process's device (e.g. cuda:1 under accelerate), not just its type
         if isinstance(step, DeviceProcessorStep):
             pre.steps[i] = DeviceProcessorStep(device=str(device), float_dtype=step.float_dtype)
@@ -201,10 +294,6 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
     """Load a trained checkpoint's weights into ``policy`` (fine-tuning, as the paper fine-tunes
     RobustVLA from the clean policy). The sizes must match: every key, every shape. Returns the
     source and its content hash (:func:`robustvla.policies.policy_version`) for the run's params."""
-    from safetensors.torch import load_file
-
-    from robustvla.policies.loading import policy_version, resolve_checkpoint
-
     path = resolve_checkpoint(source)
     state = load_file(str(path / "model.safetensors"))
     own = policy.state_dict()
@@ -219,17 +308,44 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
     return {"source": str(source), "version": policy_version(path)}
 
 
+def _run_params(args: TrainArgs, demos, policy, init: dict | None, method) -> dict:
+    """The run's params (their hash keys the run): the arguments, the data, the policy, the
+    fine-tune source and the method's hyperparameters (robust methods only)."""
+    return {
+        "train": args.identity(),
+        "data": {"frames": len(demos), "episodes": demos.num_episodes, "tasks": len(demos.tasks), "fingerprint": demos.fingerprint(), "resolution": demos.resolution},
+        "policy": {"size": args.size, **policy.num_parameters(), "image_resolution": policy.config.image_resolution[0], "max_action_dim": policy.config.max_action_dim},
+        **({"init": init} if init else {}),
+        **({"method": method.params()} if hasattr(method, "params") else {}),
+    }
+
+
 def _to_float(x) -> float:
     return float(x.detach()) if isinstance(x, torch.Tensor) else float(x)
 
 
+@dataclass
+class _Processes:
+    """This process's share of the global batch under accelerate (one process: all of it)."""
+
+    accelerator: Accelerator
+    batch_size: int
+
+    def __post_init__(self):
+        world = self.accelerator.num_processes
+        if self.batch_size % world:
+            raise ValueError(f"batch size {self.batch_size} is not divisible by the {world} processes")
+        self.rank, self.world, self.main, self.device = self.accelerator.process_index, world, self.accelerator.is_main_process, self.accelerator.device
+        local = self.batch_size // world
+        self.slice = slice(self.rank * local, (self.rank + 1) * local)
+
+    def mean(self, x: torch.Tensor) -> torch.Tensor:
+        """The mean of ``x`` over the processes (detached)."""
+        return self.accelerator.reduce(x.detach().clone(), reduction="mean")
+
+
 # ----------------------------------------------------------------------------- MLflow run
 def _find_runs(experiment: str, params: dict, statuses) -> list:
-    import mlflow
-
-    from robustvla.track import setup_mlflow
-    from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, params_hash
-
     setup_mlflow()
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
@@ -244,10 +360,6 @@ def _find_runs(experiment: str, params: dict, statuses) -> list:
 @contextlib.contextmanager
 def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None):
     """(active run, 'new' | 'resumed' | 'finished')."""
-    import mlflow
-
-    from robustvla.track import setup_mlflow, start_run
-
     if not force:
         done = _find_runs(experiment, params, ("FINISHED",))
         if done:
@@ -263,9 +375,16 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
             yield run, "new"
 
 
-def _download_last_checkpoint(run_id: str, dst: Path) -> Path | None:
-    import mlflow
+@contextlib.contextmanager
+def _shared_run(procs: _Processes, experiment: str, params: dict, args: TrainArgs, resume: bool, force: bool, context: dict):
+    """The main process opens the MLflow run; every process gets ('new' | 'resumed' | 'finished', run id)."""
+    with (_open_run(experiment, params, args.run_name, resume, force, context=context) if procs.main else contextlib.nullcontext((None, None))) as (run, status):
+        shared = [status, run.info.run_id if run is not None else None]
+        broadcast_object_list(shared)
+        yield shared[0], shared[1]
 
+
+def _download_last_checkpoint(run_id: str, dst: Path) -> Path | None:
     try:
         names = [a.path for a in mlflow.MlflowClient().list_artifacts(run_id, "checkpoints/last")]
     except Exception:  # noqa: BLE001  mlflow raises store-specific errors
@@ -273,6 +392,79 @@ def _download_last_checkpoint(run_id: str, dst: Path) -> Path | None:
     if "checkpoints/last/training_state.pt" not in names:
         return None
     return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="checkpoints/last", dst_path=str(dst)))
+
+
+def _resume(state: TrainState, procs: _Processes, status: str, run_id: str, work: Path) -> int | None:
+    """Load the run's last checkpoint into ``state`` (every process); the step it resumed from."""
+    ckpt = [None]
+    if status == "resumed" and procs.main:
+        got = _download_last_checkpoint(run_id, work / "resume")
+        ckpt = [str(got) if got else None]
+    broadcast_object_list(ckpt)
+    if ckpt[0] is None:
+        return None
+    state.load(Path(ckpt[0]) / "training_state.pt")
+    return state.step
+
+
+class _MetricLog:
+    """Each step's metrics, written to the MLflow run (main process) in one call every
+    ``every`` steps, the last of them with the interval's throughput."""
+
+    def __init__(self, run_id: str, enabled: bool, every: int, last_step: int, batch_size: int):
+        self.run_id, self.enabled, self.every, self.last_step, self.batch_size = run_id, enabled, every, last_step, batch_size
+        self.pending: list[tuple[int, dict]] = []
+        self.steps_per_s = 0.0
+        self.restart_clock()
+
+    def restart_clock(self) -> None:
+        self.t0, self.n = time.perf_counter(), 0
+
+    def add(self, step: int, metrics: dict) -> bool:
+        """Queue ``metrics``; at a log step add the throughput and write. True when written."""
+        self.n += 1
+        self.pending.append((step, metrics))
+        if step % self.every and step != self.last_step:
+            return False
+        self.steps_per_s = self.n / max(time.perf_counter() - self.t0, 1e-9)
+        metrics.update({"train/steps_per_s": self.steps_per_s, "train/samples_per_s": self.steps_per_s * self.batch_size})
+        self.flush()
+        self.restart_clock()
+        return True
+
+    def flush(self) -> None:
+        if self.enabled:
+            _log_metrics(self.run_id, self.pending)
+        self.pending = []
+
+
+# ----------------------------------------------------------------------------- one step
+def _next_batch(state: TrainState, demos: InMemoryDemos, preprocessor, shift_px: int, procs: _Processes, batch_size: int):
+    """The step's global draw (the same on every process: frames, shifts, flow noise and times),
+    this process's slice of it, normalised: (batch, noise, time)."""
+    raw = demos.batch(state.sampler.next(), shift_px=shift_px, generator=state.data_gen)
+    noise, flow_t = sample_flow_noise_time(state.policy, batch_size, generator=state.noise_gen)
+    batch = preprocessor({k: v[procs.slice] for k, v in raw.items()})
+    return batch, noise[procs.slice].to(procs.device), flow_t[procs.slice].to(procs.device)
+
+
+def _optimizer_step(state: TrainState, procs: _Processes, loss: torch.Tensor, grad_clip: float, step: int) -> torch.Tensor:
+    """backward -> clip -> AdamW -> schedule -> EMA; the gradient norm before clipping."""
+    state.optimizer.zero_grad(set_to_none=True)
+    procs.accelerator.backward(loss)
+    grad_norm = torch.nn.utils.clip_grad_norm_([p for g in state.optimizer.param_groups for p in g["params"]], grad_clip)
+    state.optimizer.step()
+    state.scheduler.step()
+    state.ema.update(state.policy, step)
+    return grad_norm
+
+
+def _arm_gap_metrics(method, state: TrainState, procs: _Processes, batch, noise, flow_t, seed: int, step: int) -> dict[str, float]:
+    """``arm_gap/<arm>``: every arm's raw loss gap on the step's batch, its random draws from a
+    generator of its own (the training draws are untouched), averaged over the processes."""
+    generator = torch.Generator().manual_seed((seed * 1_000_003 + step) * 64 + procs.rank)
+    gaps = method.arm_gaps(state.policy, batch, noise, flow_t, generator)
+    return {f"arm_gap/{arm_short(a)}": _to_float(procs.mean(torch.tensor(v, device=procs.device))) for a, v in gaps.items()}
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -290,174 +482,96 @@ def train(
     """Train ``args`` in an MLflow run (resuming an unfinished one with the same params; reusing a
     finished one unless ``force``). ``callback(step, metrics)`` runs after every step (tests).
     Local checkpoints go to ``out_dir`` (default ``<project>/outputs/train/<run id>``)."""
-    from accelerate import Accelerator
-    from accelerate.utils import DistributedDataParallelKwargs, broadcast_object_list
-    from tqdm.auto import tqdm
-
-    from robustvla.data import open_dataset
-    from robustvla.profiles import get_profile
-    from robustvla.robust.data import InMemoryDemos
-    from robustvla.robust.flow_matching import sample_flow_noise_time
-    from robustvla.robust.methods import get_method
-    from robustvla.track import experiment_name
-
+    # ---- setup: method, processes, data (all frames in RAM), policy, training state
     if num_threads:
         torch.set_num_threads(num_threads)
     method = get_method(args.method, **(method_kwargs or {}))
     profile = get_profile(args.profile)
     accelerator = Accelerator(cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
-    rank, world, main = accelerator.process_index, accelerator.num_processes, accelerator.is_main_process
-    if args.batch_size % world:
-        raise ValueError(f"batch size {args.batch_size} is not divisible by the {world} processes")
-    local_bs = args.batch_size // world
-
-    # ---- data (all frames in RAM, at the policy's resolution)
-    from robustvla.policies.pi0.sizes import get_size
-
+    procs = _Processes(accelerator, args.batch_size)
     size = get_size(args.size)  # fails before the slow data decode
-    dataset = open_dataset(args.dataset)
-    demos = InMemoryDemos(dataset, chunk_size=args.chunk_size, resolution=size.image_resolution)
+    demos = InMemoryDemos(open_dataset(args.dataset), chunk_size=args.chunk_size, resolution=size.image_resolution)
     shift_px = args.shift_px if args.shift_px is not None else max(1, demos.resolution // 16)
-
-    # ---- policy, processors, optimiser, schedule, EMA
     torch.manual_seed(args.seed)  # weight init
-    policy, preprocessor, postprocessor = build_policy(args, demos, device=str(accelerator.device))
+    policy, preprocessor, postprocessor = build_policy(args, demos, device=str(procs.device))
     init = _load_init_weights(policy, args.init_from) if args.init_from else None
+    if hasattr(method, "set_action_units"):  # e.g. an action ball in raw (env) units
+        method.set_action_units(normalized_per_raw(demos.stats["action"], args.normalization))
     policy.train()
-    params = [p for p in policy.parameters() if p.requires_grad]
-    optimizer = torch.optim.AdamW(params, lr=args.lr, betas=tuple(args.betas), eps=args.eps, weight_decay=args.weight_decay)
-    scheduler = policy.config.get_scheduler_preset().build(optimizer, args.steps)
-    ema = EMA(policy, args.ema_decay)
-    data_gen = torch.Generator().manual_seed(args.seed)
-    noise_gen = torch.Generator().manual_seed(args.seed + 1)
-    sampler = EpochSampler(len(demos), args.batch_size, data_gen)
+    state = TrainState.create(args, policy, len(demos), method)
     objective = accelerator.prepare(Objective(policy, method))
-
-    run_params = {
-        "train": args.identity(),
-        "data": {"frames": len(demos), "episodes": demos.num_episodes, "tasks": len(demos.tasks), "fingerprint": demos.fingerprint(), "resolution": demos.resolution},
-        "policy": {"size": args.size, **policy.num_parameters(), "image_resolution": policy.config.image_resolution[0], "max_action_dim": policy.config.max_action_dim},
-        **({"init": init} if init else {}),
-        **({"method": method.params()} if hasattr(method, "params") else {}),  # robust methods' hyperparameters
-    }
-    experiment = experiment_name(TRAIN_KIND, args.profile)
-    losses: list[float] = []
-    start_step, resumed_from, run_id, sps = 0, None, None, 0.0
+    run_params = _run_params(args, demos, policy, init, method)
 
     # the profile's other settings (evaluation sizes, ...) are logged but do not key the run:
     # changing how a profile evaluates never retrains its policies
-    with (_open_run(experiment, run_params, args.run_name, resume, force, context=profile.to_params()) if main else contextlib.nullcontext((None, None))) as (run, state):
-        status = [state, run.info.run_id if run is not None else None]
-        broadcast_object_list(status)
-        state, run_id = status
-        if state == "finished":
+    with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, profile.to_params()) as (status, run_id):
+        if status == "finished":
             return _finished_result(run_id)
-        from robustvla.profiles import PROJECT_ROOT
-
         work = Path(out_dir) if out_dir is not None else PROJECT_ROOT / "outputs" / "train" / run_id
-        if main:
+        if procs.main:
             work.mkdir(parents=True, exist_ok=True)
-        # ---- resume from the run's last checkpoint
-        ckpt = [None]
-        if state == "resumed" and main:
-            got = _download_last_checkpoint(run_id, work / "resume")
-            ckpt = [str(got) if got else None]
-        broadcast_object_list(ckpt)
-        if ckpt[0] is not None:
-            ts = torch.load(Path(ckpt[0]) / "training_state.pt", weights_only=False)
-            policy.load_state_dict(ts["model"])
-            optimizer.load_state_dict(ts["optimizer"])
-            scheduler.load_state_dict(ts["scheduler"])
-            ema.load_state_dict(ts["ema"])
-            data_gen.set_state(ts["data_gen"])
-            noise_gen.set_state(ts["noise_gen"])
-            sampler.load_state_dict(ts["sampler"])
-            losses, start_step = list(ts["losses"]), ts["step"]
-            if "method" in ts and hasattr(method, "load_state_dict"):
-                method.load_state_dict(ts["method"])
-            resumed_from = start_step
-        if main:
-            import mlflow
-
-            mlflow.set_tags({"robustvla.world_size": str(world), "robustvla.device": str(accelerator.device), "robustvla.num_threads": str(torch.get_num_threads())})
-            if resumed_from is not None:
-                mlflow.set_tag("robustvla.resumed_from_step", str(resumed_from))
-                print(f"resuming MLflow run {run_id} from step {resumed_from}")
-
-        bar = tqdm(total=args.steps, initial=start_step, disable=not (progress and main), desc=f"train {args.size}/{args.method}", dynamic_ncols=True)
+        resumed_from = _resume(state, procs, status, run_id, work)
+        if procs.main:
+            _tag_run(procs, resumed_from, run_id)
+        log = _MetricLog(run_id, procs.main, args.log_every, args.steps, args.batch_size)
+        bar = tqdm(total=args.steps, initial=state.step, disable=not (progress and procs.main), desc=f"train {args.size}/{args.method}", dynamic_ncols=True)
         last_good = resumed_from
-        pending: list[tuple[int, dict]] = []
-        t_window, n_window = time.perf_counter(), 0
-        for step in range(start_step + 1, args.steps + 1):
-            # -- batch: the same global draw on every process, each takes its slice
-            idx = sampler.next()
-            raw = demos.batch(idx, shift_px=shift_px, generator=data_gen)
-            noise, flow_t = sample_flow_noise_time(policy, args.batch_size, generator=noise_gen)
-            sl = slice(rank * local_bs, (rank + 1) * local_bs)
-            raw = {k: v[sl] for k, v in raw.items()}
-            batch = preprocessor(raw)
-            noise, flow_t = noise[sl].to(accelerator.device), flow_t[sl].to(accelerator.device)
-            if hasattr(method, "reseed"):  # robust methods: their per-sample draws derive from the noise generator
-                method.reseed(int(torch.randint(0, 2**62, (1,), generator=noise_gen)) + rank)
 
-            # -- objective, backward, step
-            losses_now = objective(batch, noise, flow_t)
-            loss = losses_now["loss"]
-            global_loss = accelerator.reduce(loss.detach().clone(), reduction="mean")
-            if not torch.isfinite(global_loss):
+        for step in range(state.step + 1, args.steps + 1):
+            # -- batch: the same global draw on every process, each takes its slice
+            batch, noise, flow_t = _next_batch(state, demos, preprocessor, shift_px, procs, args.batch_size)
+            if hasattr(method, "reseed"):  # robust methods: their per-sample draws derive from the noise generator
+                method.reseed(int(torch.randint(0, 2**62, (1,), generator=state.noise_gen)) + procs.rank)
+
+            # -- objective (stopping before a non-finite loss touches the weights), step
+            terms = objective(batch, noise, flow_t)
+            loss = procs.mean(terms["loss"])
+            if not torch.isfinite(loss):
                 where = f"the last good checkpoint is step {last_good} (MLflow run {run_id}, artifacts checkpoints/last)" if last_good else "no checkpoint was written yet"
-                raise NonFiniteLossError(f"loss is {float(global_loss)} at step {step}: training stopped before applying it; {where}")
-            optimizer.zero_grad(set_to_none=True)
-            accelerator.backward(loss)
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, args.grad_clip)
-            optimizer.step()
-            scheduler.step()
-            ema.update(policy, step)
+                raise NonFiniteLossError(f"loss is {float(loss)} at step {step}: training stopped before applying it; {where}")
+            grad_norm = _optimizer_step(state, procs, terms["loss"], args.grad_clip, step)
+            state.step = step
 
             # -- log
-            metrics = {f"train/{k}": _to_float(accelerator.reduce(v.detach().clone(), reduction="mean")) for k, v in losses_now.items() if k != "loss"}
-            metrics.update({"train/loss": _to_float(global_loss), "train/grad_norm": _to_float(grad_norm), "train/lr": scheduler.get_last_lr()[0]})
-            losses.append(metrics["train/loss"])
-            n_window += 1
-            pending.append((step, metrics))
-            if step % args.log_every == 0 or step == args.steps:
-                sps = n_window / max(time.perf_counter() - t_window, 1e-9)
-                pending[-1][1].update({"train/steps_per_s": sps, "train/samples_per_s": sps * args.batch_size})
-                if main:
-                    _log_metrics(run_id, pending)
-                bar.set_postfix(loss=f"{metrics['train/loss']:.4f}", sps=f"{sps:.2f}")
-                pending, t_window, n_window = [], time.perf_counter(), 0
+            metrics = {f"train/{k}": _to_float(procs.mean(v)) for k, v in terms.items() if k != "loss"}
+            metrics.update({"train/loss": _to_float(loss), "train/grad_norm": _to_float(grad_norm), "train/lr": state.scheduler.get_last_lr()[0]})
+            if args.arm_gap_every and hasattr(method, "arm_gaps") and step % args.arm_gap_every == 0:
+                metrics.update(_arm_gap_metrics(method, state, procs, batch, noise, flow_t, args.seed, step))
+            state.losses.append(metrics["train/loss"])
+            if log.add(step, metrics):
+                bar.set_postfix(loss=f"{metrics['train/loss']:.4f}", sps=f"{log.steps_per_s:.2f}")
             bar.update(1)
             if callback is not None:
                 callback(step, metrics)
 
             # -- checkpoint
             if step % args.checkpoint_every == 0 or step == args.steps:
-                if main:
-                    _log_metrics(run_id, pending)
-                    pending = []
-                    _save_checkpoint(work, step, args, policy, ema, preprocessor, postprocessor, optimizer, scheduler, data_gen, noise_gen, sampler, losses, method)
+                log.flush()
+                if procs.main:
+                    _save_checkpoint(work, state, args, preprocessor, postprocessor)
                 accelerator.wait_for_everyone()
                 last_good = step
-                t_window, n_window = time.perf_counter(), 0
+                log.restart_clock()
         bar.close()
-        if main:
-            import mlflow
-
-            mlflow.log_metric("train/final_loss", losses[-1] if losses else float("nan"), step=args.steps)
-            _log_loss_curve(losses)
+        if procs.main:
+            mlflow.log_metric("train/final_loss", state.losses[-1] if state.losses else float("nan"), step=args.steps)
+            _log_loss_curve(state.losses)
     accelerator.wait_for_everyone()
     final = work / "last" / "pretrained_model"
-    return TrainResult(run_id, losses, final if final.exists() else None, sps, resumed_from)
+    return TrainResult(run_id, state.losses, final if final.exists() else None, log.steps_per_s, resumed_from)
+
+
+def _tag_run(procs: _Processes, resumed_from: int | None, run_id: str) -> None:
+    mlflow.set_tags({"robustvla.world_size": str(procs.world), "robustvla.device": str(procs.device), "robustvla.num_threads": str(torch.get_num_threads())})
+    if resumed_from is not None:
+        mlflow.set_tag("robustvla.resumed_from_step", str(resumed_from))
+        print(f"resuming MLflow run {run_id} from step {resumed_from}")
 
 
 def _log_metrics(run_id: str, pending: list[tuple[int, dict]]) -> None:
     """Every step's metrics in one MLflow call (one sqlite write per log interval)."""
     if not pending:
         return
-    import mlflow
-    from mlflow.entities import Metric
-
     now = int(time.time() * 1000)
     metrics = [Metric(k, float(v), now, step) for step, m in pending for k, v in m.items() if math.isfinite(float(v))]
     for i in range(0, len(metrics), 900):
@@ -465,36 +579,26 @@ def _log_metrics(run_id: str, pending: list[tuple[int, dict]]) -> None:
 
 
 def _log_loss_curve(losses: list[float]) -> None:
-    import mlflow
-
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "loss_curve.csv"
         path.write_text("step,loss\n" + "".join(f"{i + 1},{v!r}\n" for i, v in enumerate(losses)))
         mlflow.log_artifact(str(path))
 
 
-def _save_checkpoint(work: Path, step: int, args: TrainArgs, policy, ema: EMA, pre, post, optimizer, scheduler, data_gen, noise_gen, sampler, losses, method=None) -> None:
+def _save_checkpoint(work: Path, state: TrainState, args: TrainArgs, pre, post) -> None:
     """Write ``checkpoints/step_XXXXXXX/pretrained_model`` and ``checkpoints/last`` (MLflow artifacts)."""
-    import mlflow
-
+    step = state.step
     last = work / "last"
     tmp = work / "last.tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     pretrained = tmp / "pretrained_model"
-    ema_policy = copy.deepcopy(policy)
-    ema_policy.load_state_dict({**policy.state_dict(), **ema.shadow})
+    ema_policy = copy.deepcopy(state.policy)
+    ema_policy.load_state_dict({**state.policy.state_dict(), **state.ema.shadow})
     ema_policy.save_pretrained(pretrained)
     pre.save_pretrained(pretrained)
     post.save_pretrained(pretrained)
     (pretrained / "train_config.json").write_text(json.dumps({**dataclasses.asdict(args), "step": step}, indent=2))
-    state = {
-        "step": step, "model": policy.state_dict(), "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "ema": ema.state_dict(),
-        "data_gen": data_gen.get_state(), "noise_gen": noise_gen.get_state(), "sampler": sampler.state_dict(), "losses": list(losses),
-        "torch_rng": torch.get_rng_state(),
-    }
-    if method is not None and hasattr(method, "state_dict"):  # e.g. the UCB balancer
-        state["method"] = method.state_dict()
-    torch.save(state, tmp / "training_state.pt")
+    state.save(tmp / "training_state.pt")
     shutil.rmtree(last, ignore_errors=True)
     os.replace(tmp, last)
     mlflow.log_artifacts(str(last / "pretrained_model"), artifact_path=f"checkpoints/step_{step:07d}/pretrained_model")
@@ -504,8 +608,6 @@ def _save_checkpoint(work: Path, step: int, args: TrainArgs, policy, ema: EMA, p
 
 
 def _finished_result(run_id: str) -> TrainResult:
-    import mlflow
-
     hist = mlflow.MlflowClient().get_metric_history(run_id, "train/loss")
     by_step = {m.step: m.value for m in hist}
     run = mlflow.get_run(run_id)

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+from transformers import DynamicCache
 
 from lerobot.policies.common.flow_matching import euler_integrate
 from lerobot.policies.common.vla_utils import make_att_2d_masks, prepare_attention_masks_4d
@@ -36,6 +37,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION, OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 
 from robustvla.policies.pi0.configuration import OBS_LANGUAGE_EMBEDDING, RobustPI0Config
+from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
 from robustvla.policies.pi0.sizes import MINILM_DIM, CNNSpec, PI0Size, SiglipSpec
 
 log = logging.getLogger(__name__)
@@ -215,10 +217,14 @@ class PrefixCache:
 
     def expand(self, repeats: int) -> "PrefixCache":
         """The same prefix for ``repeats`` x the batch (e.g. several noise draws per sample)."""
-        from transformers import DynamicCache
-
         pkv = DynamicCache(tuple((k.repeat_interleave(repeats, 0), v.repeat_interleave(repeats, 0), sw) for k, v, sw in self.past_key_values))
         return PrefixCache(pkv, self.pad_masks.repeat_interleave(repeats, 0))
+
+    def detach(self) -> "PrefixCache":
+        """The same prefix cut from the graph (e.g. for attack steps whose gradient is wanted
+        w.r.t. the action input only)."""
+        pkv = DynamicCache(tuple((k.detach(), v.detach(), *rest) for k, v, *rest in self.past_key_values))
+        return PrefixCache(pkv, self.pad_masks)
 
 
 class RobustPI0Pytorch(PI0Pytorch):
@@ -395,9 +401,7 @@ class RobustPI0Policy(PI0Policy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean", noise: Tensor | None = None, time: Tensor | None = None):
         """lerobot's training interface (loss, info); the masked per-sample loss is
-        :func:`robustvla.robust.flow_matching.per_sample_flow_matching_loss`."""
-        from robustvla.robust.flow_matching import per_sample_flow_matching_loss, sample_flow_noise_time
-
+        :func:`robustvla.policies.pi0.flow_matching.per_sample_flow_matching_loss`."""
         if noise is None or time is None:
             noise, time = sample_flow_noise_time(self, batch[ACTION].shape[0], device=batch[ACTION].device)
         per_sample = per_sample_flow_matching_loss(self, batch, noise, time)

@@ -1,4 +1,4 @@
-"""The flow-matching loss, per sample, in lerobot/openpi's convention (DESIGN.md section 4).
+"""pi0's flow-matching loss, per sample, in lerobot/openpi's convention (the policy's training loss).
 
 ``x_t = t * noise + (1 - t) * A``, target velocity ``u_t = noise - A``, ``t ~ Beta(1.5, 1) *
 0.999 + 0.001`` (t = 1 is pure noise; lerobot's own sampler). ``A`` is the normalised action
@@ -10,8 +10,7 @@ several suffix passes (e.g. PGD steps on the action noise) share it.
 
 Example:
     >>> import torch
-    >>> from robustvla.policies.pi0.configuration import make_pi0_config
-    >>> from robustvla.policies.pi0.modeling import RobustPI0Policy
+    >>> from robustvla.policies.pi0 import RobustPI0Policy, make_pi0_config
     >>> policy = RobustPI0Policy(make_pi0_config("tiny", chunk_size=4, n_action_steps=2))
     >>> batch = {"observation.images.image": torch.rand(2, 3, 32, 32), "observation.images.image2": torch.rand(2, 3, 32, 32),
     ...          "observation.state": torch.zeros(2, 8), "observation.language.embedding": torch.zeros(2, 384),
@@ -69,7 +68,7 @@ def per_sample_flow_matching_loss(policy, batch: dict[str, Tensor], noise: Tenso
     """(B,) flow-matching loss of ``policy`` on a preprocessed (normalised) ``batch``.
 
     ``noise``: (B, chunk_size, max_action_dim); ``time``: (B,); ``prefix``: a
-    :class:`robustvla.policies.pi0.modeling.PrefixCache` of this batch, computed if None."""
+    ``PrefixCache`` of this batch (``policy.encode_prefix(batch)``), computed if None."""
     actions = policy.prepare_action(batch)  # padded to max_action_dim
     state = policy.prepare_state(batch)
     if prefix is None:
