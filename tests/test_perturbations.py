@@ -1,6 +1,7 @@
 """The perturbation registry: each random perturbation against its appendix-A formula,
-seeding (same seed same output, keyed by step and camera), the batched torch path
-against the uint8 path, the unified level, instruction variants, and errors."""
+seeding (same seed same output, keyed by step and camera), the image perturbations'
+torch implementation on uint8 frames and on float batches, the unified level,
+instruction variants, and errors."""
 
 from __future__ import annotations
 
@@ -473,7 +474,9 @@ def _numpy_params_to_torch(params):
 
 
 @pytest.mark.parametrize("name", OBSERVATION)
-def test_torch_path_applies_the_same_corruption(name):
+def test_float_images_get_the_corruption_of_uint8_frames(name):
+    """The same draws on a float image in [0, 1] (training) and on its uint8 frame
+    (episodes) give the same image up to uint8 rounding."""
     img = texture(64, 80)
     p = P.make(name).reset(3)
     params = p.sample_params(2, img.shape)
@@ -482,6 +485,26 @@ def test_torch_path_applies_the_same_corruption(name):
     tol = 2.0 if name == "observation/color_jitter" else 0.51  # rounding to uint8
     assert np.abs(out - ref).max() <= tol
     assert abs((out - ref).mean()) < 0.1
+
+
+@pytest.mark.parametrize("name", OBSERVATION)
+def test_a_batch_applies_each_samples_own_draws(name):
+    """``apply_torch`` on a batch with per-sample draws equals the frames one by one."""
+    frames = [texture(40, 48, seed=s) for s in range(3)]
+    p = P.make(name).reset(4)
+    drawn = [p.sample_params(t, frames[0].shape, "agentview") for t in range(3)]
+    batch = torch.stack([torch.tensor(f).permute(2, 0, 1) for f in frames]).double()
+    params = {}
+    for k in drawn[0]:
+        v = [torch.as_tensor(np.asarray(d[k])) for d in drawn]
+        v = [x.permute(2, 0, 1) if x.dim() == 3 else x[None] if x.dim() == 2 else x for x in v]
+        params[k] = torch.stack(v)
+    if name == "observation/gaussian":
+        batch = batch.float()
+    out = p.apply_torch(batch, params, peak=255.0, quantize=True).round().clamp(0, 255)
+    for i, f in enumerate(frames):
+        assert np.array_equal(out[i].permute(1, 2, 0).to(torch.uint8).numpy(),
+                              p.apply(f, drawn[i])), i
 
 
 @pytest.mark.parametrize("name", OBSERVATION)

@@ -1,19 +1,21 @@
 """Observation uncertainties (paper appendix A.2, Table "Summarization of Observation
 Uncertainties").
 
-Two paths compute the same corruption:
+Each perturbation is written once, as a batched torch function ``apply_torch(images,
+params)`` on float images (B, C, H, W) whose white is ``peak``. It is used two ways:
 
-* ``p(image, step=t, camera="agentview")``: one camera frame, uint8 (H, W, C) on the
-  0..255 scale, returns uint8 of the same shape. Draws come from a generator keyed by
-  (episode seed, step, camera), so every camera gets its own corruption and step t's
-  draw does not depend on which steps were asked for before.
-* ``p.torch(images, generator=g)``: a float batch (B, C, H, W) in [0, 1] (or (C, H, W)),
-  pure torch ops (gradients flow to the images), with per-sample draws from the torch
-  Generator ``g``: for training augmentation and UCB arms. Same distributions as the
-  uint8 path on the 0..1 scale; rounding to uint8 is the only difference.
+* ``p.torch(images, generator=g)``: a float batch in [0, 1] (or one (C, H, W) image),
+  with per-sample draws from the torch Generator ``g`` (``sample_params_torch``);
+  gradients flow to the images. For training augmentation and UCB arms.
+* ``p(image, step=t, camera="agentview")``: one uint8 (H, W, C) camera frame, returns
+  uint8 of the same shape. A thin adapter: the draws come from a numpy generator keyed by
+  (episode seed, step, camera) (``sample_params``), so every camera gets its own
+  corruption and step t's draw does not depend on which steps were asked for before;
+  ``apply`` runs ``apply_torch`` on the 0..255 scale with ``quantize=True`` (intermediate
+  images held at whole levels, as a uint8 image is) and rounds the result.
 
-Both are ``sample_params`` (or ``sample_params_torch``) then ``apply`` (``apply_torch``):
-the drawn parameters can be logged or replayed.
+The two samplers draw from the same distributions (one on the 0..255 scale, one on
+0..1); the drawn parameters can be logged or replayed.
 """
 
 from __future__ import annotations
@@ -26,6 +28,14 @@ import numpy as np
 from .base import Perturbation, _require, register
 
 
+def _torch():
+    """torch, imported on first use: the registry and the other modalities do not need it
+    (importing torch takes seconds)."""
+    import torch
+
+    return torch
+
+
 def _as_image(image: Any, name: str) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim != 3 or img.dtype != np.uint8:
@@ -34,22 +44,42 @@ def _as_image(image: Any, name: str) -> np.ndarray:
     return img
 
 
-def _to_uint8(x: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(x), 0, 255).astype(np.uint8)
-
-
-def _torch():
-    import torch
-
-    return torch
+def _batch_of_one(params: dict[str, Any]) -> dict[str, Any]:
+    """Draws for one uint8 frame as a batch of one: (H, W, C) arrays become (1, C, H, W),
+    (H, W) masks (1, 1, H, W), numbers shape (1,)."""
+    torch = _torch()
+    out = {}
+    for key, value in params.items():
+        v = np.asarray(value)
+        if v.ndim == 0:
+            out[key] = torch.tensor([v.item()], dtype=torch.float64)
+        elif v.ndim == 2:
+            out[key] = torch.from_numpy(v)[None, None]
+        elif v.ndim == 3:
+            out[key] = torch.from_numpy(v).permute(2, 0, 1)[None]
+        else:
+            raise ValueError(f"cannot batch parameter {key!r} of shape {v.shape}")
+    return out
 
 
 class ObservationPerturbation(Perturbation):
-    """Base of the observation perturbations (uint8 path and batched torch path)."""
+    """Base of the observation perturbations: one torch implementation, two entry points."""
 
     per: ClassVar[str] = "step"
+    #: float type the uint8 path computes in (the drawn pixel noise is float32)
+    uint8_dtype: ClassVar[str] = "float64"
 
-    # ---- uint8 path -------------------------------------------------------------
+    # ---- the implementation -----------------------------------------------------
+    def apply_torch(self, images, params: dict[str, Any], peak: float = 1.0,
+                    quantize: bool = False):
+        """Apply drawn ``params`` to float images (B, C, H, W) on the 0..``peak`` scale.
+
+        ``quantize``: round every intermediate image to whole levels, as a stored uint8
+        image is (only color jitter has intermediate images).
+        """
+        raise NotImplementedError
+
+    # ---- uint8 frames (episodes) ------------------------------------------------
     def _draw_rng(self, step: int, camera: str) -> np.random.Generator:
         if getattr(self, "per_episode", False):
             return self.rng("episode", "camera", camera)
@@ -65,21 +95,23 @@ class ObservationPerturbation(Perturbation):
 
     def apply(self, image: np.ndarray, params: dict[str, Any]) -> np.ndarray:
         """Apply drawn ``params`` to a uint8 (H, W, C) image; returns a new uint8 image."""
-        raise NotImplementedError
+        torch = _torch()
+        img = _as_image(image, self.name)
+        x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)[None]
+        out = self.apply_torch(x.to(getattr(torch, self.uint8_dtype)), _batch_of_one(params),
+                               peak=255.0, quantize=True)
+        out = out[0].round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0)
+        return np.ascontiguousarray(out.numpy())
 
     def __call__(self, image: Any, step: int = 0, camera: str = "agentview") -> np.ndarray:
         img = _as_image(image, self.name)
         return self.apply(img, self.sample_params(step, img.shape, camera))
 
-    # ---- batched torch path -----------------------------------------------------
+    # ---- float batches (training) -----------------------------------------------
     def sample_params_torch(self, batch: int, height: int, width: int, channels: int = 3,
                             generator=None, device=None) -> dict[str, Any]:
-        """Per-sample draws for a (batch, channels, height, width) batch."""
+        """Per-sample draws for a (batch, channels, height, width) batch in [0, 1]."""
         return {}
-
-    def apply_torch(self, images, params: dict[str, Any]):
-        """Apply drawn ``params`` to float images (B, C, H, W) in [0, 1]."""
-        raise NotImplementedError
 
     def torch(self, images, generator=None):
         """Corrupt a float batch (B, C, H, W) (or one (C, H, W) image) in [0, 1].
@@ -111,6 +143,11 @@ def _trandn(shape, generator, device):
     return torch.randn(shape, generator=generator, device=gdev).to(device)
 
 
+def _per_sample(images, value):
+    """A per-sample number (B,) (or one for all) as (B, 1, 1, 1) in the images' type."""
+    return _torch().as_tensor(value, dtype=images.dtype, device=images.device).reshape(-1, 1, 1, 1)
+
+
 # ---------------------------------------------------------------------------------------
 @register("observation/gaussian")
 class GaussianPixelNoise(ObservationPerturbation):
@@ -132,6 +169,7 @@ class GaussianPixelNoise(ObservationPerturbation):
     sigma: float = 70.0  # appendix A.2: "the noise standard deviation sigma was set to 70"
     level_param: ClassVar[str] = "sigma"
     level_scale: ClassVar[float] = 255.0
+    uint8_dtype: ClassVar[str] = "float32"
 
     def _check(self):
         _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
@@ -139,16 +177,13 @@ class GaussianPixelNoise(ObservationPerturbation):
     def _sample(self, rng, shape):
         return {"noise": rng.normal(0.0, self.sigma, size=shape).astype(np.float32)}
 
-    def apply(self, image, params):
-        return _to_uint8(image.astype(np.float32) + params["noise"])
-
     def sample_params_torch(self, batch, height, width, channels=3, generator=None,
                             device=None):
         noise = _trandn((batch, channels, height, width), generator, device)
         return {"noise": noise * (self.sigma / 255.0)}
 
-    def apply_torch(self, images, params):
-        return (images + params["noise"].to(images.dtype)).clamp(0.0, 1.0)
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
+        return (images + params["noise"].to(images.dtype)).clamp(0.0, peak)
 
 
 @register("observation/dead_pixel")
@@ -171,32 +206,15 @@ class DeadPixels(ObservationPerturbation):
         xi, zeta = rng.random((h, w)), rng.random((h, w))
         return {"mask": xi < self.p, "white": zeta < 0.5}
 
-    def apply(self, image, params):
-        out = image.copy()
-        value = np.where(params["white"], 255, 0).astype(np.uint8)
-        out[params["mask"]] = value[params["mask"]][:, None]
-        return out
-
     def sample_params_torch(self, batch, height, width, channels=3, generator=None,
                             device=None):
         xi = _trand((batch, 1, height, width), generator, device)
         zeta = _trand((batch, 1, height, width), generator, device)
         return {"mask": xi < self.p, "white": zeta < 0.5}
 
-    def apply_torch(self, images, params):
-        torch = _torch()
-        value = params["white"].to(images.dtype)
-        return torch.where(params["mask"], value, images)
-
-
-def gaussian_kernel1d(sigma: float, kernel_size: int) -> np.ndarray:
-    """The normalised 1-d Gaussian ``exp(-u^2 / 2 sigma^2)``, u in [-k, k]."""
-    k = (kernel_size - 1) // 2
-    if sigma <= 0 or k == 0:
-        return np.ones(1)
-    u = np.arange(-k, k + 1, dtype=np.float64)
-    g = np.exp(-(u ** 2) / (2.0 * sigma ** 2))
-    return g / g.sum()
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
+        value = params["white"].to(images.dtype) * peak
+        return _torch().where(params["mask"], value, images)
 
 
 @register("observation/motion_blur")
@@ -205,10 +223,10 @@ class GaussianBlur(ObservationPerturbation):
     ``\hat o_t[i,j] = sum_{u,v=-k..k} G_sigma(u,v) o_t[i-u, j-v]``,
     ``G_sigma(u,v) = exp(-(u^2+v^2) / 2 sigma^2) / (2 pi sigma^2)``, K = 5 (k = 2), sigma = 1.
 
-    Deterministic (nothing is drawn). Two choices the paper leaves open: the truncated
-    kernel is renormalised to sum to 1 (the 5x5 truncation of G_1 sums to 0.975, which
-    would darken the image by 2.5%; cv2/torchvision normalise too), and borders are
-    reflected (torchvision's ``gaussian_blur`` padding).
+    Deterministic (nothing is drawn). torchvision's ``gaussian_blur``, which makes the
+    two choices the paper leaves open: the truncated kernel is renormalised to sum to 1
+    (the 5x5 truncation of G_1 sums to 0.975, which would darken the image by 2.5%), and
+    borders are reflected.
     """
 
     sigma: float = 1.0  # appendix A.2: "we set sigma = 1"
@@ -231,32 +249,17 @@ class GaussianBlur(ObservationPerturbation):
     def sample_params(self, step=0, shape=(), camera="agentview"):
         return {}  # deterministic: nothing to draw, no seed needed
 
-    def kernel1d(self) -> np.ndarray:
-        return gaussian_kernel1d(self.sigma, int(self.kernel_size))
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
+        # torchvision costs seconds to import; only the blur uses it
+        from torchvision.transforms.v2.functional import gaussian_blur
 
-    def apply(self, image, params):
-        g = self.kernel1d()
-        k = len(g) // 2
-        if k == 0:
-            return image.copy()
-        h, w = image.shape[:2]
-        _require(h > k and w > k, f"{self.name}: image {h}x{w} too small for kernel {len(g)}")
-        x = np.pad(image.astype(np.float64), ((k, k), (k, k), (0, 0)), mode="reflect")
-        rows = sum(g[u] * x[u:u + h] for u in range(len(g)))  # along H
-        out = sum(g[v] * rows[:, v:v + w] for v in range(len(g)))  # along W
-        return _to_uint8(out)
-
-    def apply_torch(self, images, params):
-        torch = _torch()
-        g = self.kernel1d()
-        k = len(g) // 2
-        if k == 0:
+        size = int(self.kernel_size)
+        k = size // 2
+        if self.sigma <= 0 or k == 0:
             return images.clone()
-        c = images.shape[1]
-        g1 = torch.as_tensor(g, dtype=images.dtype, device=images.device)
-        kernel = (g1[:, None] * g1[None, :]).expand(c, 1, len(g), len(g))
-        x = torch.nn.functional.pad(images, (k, k, k, k), mode="reflect")
-        return torch.nn.functional.conv2d(x, kernel, groups=c)
+        h, w = images.shape[-2:]
+        _require(h > k and w > k, f"{self.name}: image {h}x{w} too small for kernel {size}")
+        return gaussian_blur(images, [size, size], [float(self.sigma)] * 2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -272,22 +275,21 @@ class ColorJitter(ObservationPerturbation):
     The factors are the ``PIL.ImageEnhance`` ones (Brightness, Contrast, Color,
     Sharpness; factor 1 is the identity), applied in that order: each blends the image
     with a degenerate one (black; its mean grey; its grey-scale; its SMOOTH-filtered
-    self) as ``degenerate + f (image - degenerate)``, clipped. Both paths re-implement
-    PIL's blends (the uint8 path rounds where PIL truncates, which would bias each stage
-    by -0.5; the torch path is torchvision's ``adjust_*``). The paper's formula names
-    three maps and its text four adjustments; DESIGN.md lists four: all four are applied.
+    self, one-pixel border kept) as ``degenerate + f (image - degenerate)``, clipped, as
+    torchvision's ``adjust_*`` do, with a factor per sample. On uint8 frames every stage
+    is rounded to whole levels (PIL truncates, which would bias each stage by -0.5). The
+    paper's formula names three maps and its text four adjustments: all four are applied.
     Drawn afresh every step (``per_episode=True``: once per episode and camera).
     """
 
     max_factor: float = 0.4  # appendix A.2: "maximum perturbation factor was set to 0.4"
     per_episode: bool = False  # the paper is silent; per step like torchvision's jitter
     level_param: ClassVar[str] = "max_factor"
+    # 2: the grey level is exact on whole levels, so a luma of exactly k + 0.5 rounds to
+    # even on every machine (version 1's float weights left it to the BLAS kernel)
+    version: ClassVar[int] = 2
 
     FACTORS: ClassVar[tuple[str, ...]] = ("brightness", "contrast", "saturation", "sharpness")
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"max_factor": level}
 
     def _check(self):
         _require(0 <= self.max_factor <= 1,
@@ -297,92 +299,41 @@ class ColorJitter(ObservationPerturbation):
         f = rng.uniform(1.0 - self.max_factor, 1.0 + self.max_factor, size=4)
         return dict(zip(self.FACTORS, (float(v) for v in f), strict=True))
 
-    def apply(self, image, params):
-        _require(image.shape[2] == 3, f"{self.name}: needs an RGB image, got {image.shape}")
-        x = image.astype(np.float64)
-
-        def gray(v):  # PIL's convert("L"): ITU-R 601-2 luma, rounded to uint8
-            return np.rint(v @ np.array([0.299, 0.587, 0.114]))[..., None]
-
-        def blend(degenerate, v, f):  # PIL's Image.blend(degenerate, v, f), rounded
-            return np.clip(np.rint(degenerate + f * (v - degenerate)), 0, 255)
-
-        x = blend(0.0, x, params["brightness"])
-        x = blend(np.floor(gray(x).mean() + 0.5), x, params["contrast"])
-        x = blend(gray(x), x, params["saturation"])
-        smooth = x.copy()  # PIL's ImageFilter.SMOOTH; the one-pixel border is kept
-        h, w = x.shape[:2]
-        if h > 2 and w > 2:
-            smooth[1:-1, 1:-1] = np.rint(sum(_SMOOTH[u, v] * x[u:h - 2 + u, v:w - 2 + v]
-                                             for u in range(3) for v in range(3)))
-        x = blend(smooth, x, params["sharpness"])
-        return x.astype(np.uint8)
-
     def sample_params_torch(self, batch, height, width, channels=3, generator=None,
                             device=None):
         u = _trand((batch, 4), generator, device)
         f = 1.0 - self.max_factor + 2.0 * self.max_factor * u
         return dict(zip(self.FACTORS, f.unbind(1), strict=True))
 
-    def apply_torch(self, images, params):
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
         torch = _torch()
         _require(images.shape[1] == 3, f"{self.name}: needs RGB images, got {images.shape}")
 
-        def fac(name):
-            return torch.as_tensor(params[name], dtype=images.dtype,
-                                   device=images.device).reshape(-1, 1, 1, 1)
+        def level(x):  # a stored uint8 image holds whole levels
+            return torch.round(x) if quantize else x
 
-        def gray(x):  # ITU-R 601-2 luma, as PIL's convert("L")
-            return (0.299 * x[:, 0:1] + 0.587 * x[:, 1:2] + 0.114 * x[:, 2:3])
+        def gray(x):  # ITU-R 601-2 luma, PIL's convert("L"); integer weights: exact on levels
+            return level((299 * x[:, 0:1] + 587 * x[:, 1:2] + 114 * x[:, 2:3]) / 1000)
 
-        def blend(degenerate, x, f):
-            return (degenerate + f * (x - degenerate)).clamp(0.0, 1.0)
+        def blend(degenerate, x, factor):
+            f = _per_sample(x, params[factor])
+            return level(degenerate + f * (x - degenerate)).clamp(0.0, peak)
 
-        x = (images * fac("brightness")).clamp(0.0, 1.0)
-        x = blend(gray(x).mean(dim=(2, 3), keepdim=True), x, fac("contrast"))
-        x = blend(gray(x), x, fac("saturation"))
-        # sharpness: blend with PIL's SMOOTH-filtered image; borders stay as they are
-        c = x.shape[1]
-        kernel = torch.as_tensor(_SMOOTH, dtype=x.dtype, device=x.device).expand(c, 1, 3, 3)
-        smooth = torch.nn.functional.conv2d(x, kernel, groups=c)
+        x = blend(0.0, images, "brightness")
+        mean = gray(x).mean(dim=(2, 3), keepdim=True)
+        x = blend(torch.floor(mean + 0.5) if quantize else mean, x, "contrast")  # PIL: int(m + .5)
+        x = blend(gray(x), x, "saturation")
         degenerate = x.clone()
-        degenerate[:, :, 1:-1, 1:-1] = smooth
-        return blend(degenerate, x, fac("sharpness"))
+        if x.shape[2] > 2 and x.shape[3] > 2:
+            kernel = torch.as_tensor(_SMOOTH, dtype=x.dtype, device=x.device).expand(3, 1, 3, 3)
+            degenerate[:, :, 1:-1, 1:-1] = level(torch.nn.functional.conv2d(x, kernel, groups=3))
+        return blend(degenerate, x, "sharpness")
 
 
 # ---------------------------------------------------------------------------------------
-def _sample_bilinear(image: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Bilinear sampling of ``image`` (H, W, C) at pixel coords (xs, ys); zeros outside.
-
-    Pixel (i, j) has its centre at (x=j, y=i): the convention of torch's
-    ``grid_sample(align_corners=False, padding_mode="zeros")``.
-    """
-    h, w = image.shape[:2]
-    img = image.astype(np.float64)
-    x0, y0 = np.floor(xs).astype(np.int64), np.floor(ys).astype(np.int64)
-    wx, wy = xs - x0, ys - y0
-    out = np.zeros(xs.shape + image.shape[2:], dtype=np.float64)
-    for dy, fy in ((0, 1.0 - wy), (1, wy)):
-        for dx, fx in ((0, 1.0 - wx), (1, wx)):
-            xi, yi = x0 + dx, y0 + dy
-            valid = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-            vals = img[np.clip(yi, 0, h - 1), np.clip(xi, 0, w - 1)]
-            out += (fx * fy * valid)[..., None] * vals
-    return out
-
-
-def _rotate_np(image: np.ndarray, angle_deg: float) -> np.ndarray:
-    h, w = image.shape[:2]
-    th = math.radians(angle_deg)
-    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
-    yo, xo = np.meshgrid(np.arange(h) - cy, np.arange(w) - cx, indexing="ij")
-    xs = math.cos(th) * xo - math.sin(th) * yo + cx
-    ys = math.sin(th) * xo + math.cos(th) * yo + cy
-    return _to_uint8(_sample_bilinear(image, xs, ys))
-
-
-def _affine_torch(images, cos, sin, tx, ty):
-    """Warp a batch: source(x) = R x - t about the centre, in pixels; zeros outside.
+def _affine(images, cos, sin, tx, ty):
+    """Warp a batch: source(x) = R x - t about the centre, in pixels; bilinear, zeros
+    outside (``grid_sample``; pixel (i, j) has its centre at (x=j, y=i)).
 
     ``cos``, ``sin`` (B,) define R = [[cos, -sin], [sin, cos]] acting on (x right, y
     down) pixel offsets from the centre; ``tx``, ``ty`` (B,) are shifts in pixels.
@@ -423,22 +374,16 @@ class ImageRotation(ObservationPerturbation):
     def _sample(self, rng, shape):
         return {"angle_deg": float(rng.uniform(-self.max_deg, self.max_deg))}
 
-    def apply(self, image, params):
-        if params["angle_deg"] == 0.0:
-            return image.copy()
-        return _rotate_np(image, params["angle_deg"])
-
     def sample_params_torch(self, batch, height, width, channels=3, generator=None,
                             device=None):
         u = _trand((batch,), generator, device)
         return {"angle_deg": (2.0 * u - 1.0) * self.max_deg}
 
-    def apply_torch(self, images, params):
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
         torch = _torch()
-        th = torch.as_tensor(params["angle_deg"], dtype=images.dtype,
-                             device=images.device).reshape(-1) * (math.pi / 180.0)
+        th = _per_sample(images, params["angle_deg"]).reshape(-1) * (math.pi / 180.0)
         zero = torch.zeros_like(th)
-        return _affine_torch(images, torch.cos(th), torch.sin(th), zero, zero)
+        return _affine(images, torch.cos(th), torch.sin(th), zero, zero)
 
 
 @register("observation/shift")
@@ -465,16 +410,6 @@ class ImageShift(ObservationPerturbation):
         dj = rng.uniform(-self.max_frac * w, self.max_frac * w)
         return {"di": int(np.rint(di)), "dj": int(np.rint(dj))}
 
-    def apply(self, image, params):
-        h, w = image.shape[:2]
-        di, dj = params["di"], params["dj"]
-        out = np.zeros_like(image)
-        if abs(di) >= h or abs(dj) >= w:
-            return out
-        out[max(di, 0):h + min(di, 0), max(dj, 0):w + min(dj, 0)] = \
-            image[max(-di, 0):h + min(-di, 0), max(-dj, 0):w + min(-dj, 0)]
-        return out
-
     def sample_params_torch(self, batch, height, width, channels=3, generator=None,
                             device=None):
         u = _trand((batch, 2), generator, device)
@@ -482,10 +417,8 @@ class ImageShift(ObservationPerturbation):
         dj = _torch().round((2.0 * u[:, 1] - 1.0) * self.max_frac * width)
         return {"di": di, "dj": dj}
 
-    def apply_torch(self, images, params):
+    def apply_torch(self, images, params, peak=1.0, quantize=False):
         torch = _torch()
-        kw = dict(dtype=images.dtype, device=images.device)
-        di = torch.as_tensor(params["di"], **kw).reshape(-1)
-        dj = torch.as_tensor(params["dj"], **kw).reshape(-1)
-        one, zero = torch.ones_like(di), torch.zeros_like(di)
-        return _affine_torch(images, one, zero, dj, di)
+        di = _per_sample(images, params["di"]).reshape(-1)
+        dj = _per_sample(images, params["dj"]).reshape(-1)
+        return _affine(images, torch.ones_like(di), torch.zeros_like(di), dj, di)
