@@ -184,7 +184,7 @@ def modality_summary(df: pd.DataFrame) -> pd.DataFrame:
     rows = [table]
     perts = table.drop(index="clean", errors="ignore")
     modality = perts.index.to_series().str.split("/").str[0]
-    for m in ("action", "observation", "environment", "instruction"):
+    for m in P.MODALITIES:
         if (modality == m).any():
             rows.append(perts[modality == m].mean().to_frame(f"average {m}").T)
     if len(perts):

@@ -17,8 +17,7 @@ import pandas as pd
 
 from robustvla.eval.stats import mcnemar_exact, wilson_interval
 from robustvla.eval.sweep import SweepConfig, episode_table
-
-MODALITIES = ("action", "observation", "environment", "instruction")
+from robustvla.perturbations import MODALITIES
 
 
 def table1_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:

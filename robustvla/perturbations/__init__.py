@@ -15,6 +15,8 @@ fields are its parameters, defaulting to the paper's values. ``make(name, level=
 **params)`` builds one; ``reset(seed)`` starts an episode; draws come from numpy
 generators keyed by (seed, name, step, camera, ...) so they do not depend on call order;
 ``sample_params`` gives what was drawn, ``apply`` applies it, ``describe()`` is what to log.
+Each class has an implementation ``version``, bumped by any change to its output;
+``resolved()`` (name, version and every parameter) is what an evaluation cell's key hashes.
 
 Call signatures by modality:
 

@@ -44,8 +44,26 @@ class ActionPerturbation(Perturbation):
         raise ValueError(f"{self.name}: action must have shape (d,) or (k, d), got {a.shape}")
 
 
+class _SigmaScaled(ActionPerturbation):
+    """Shared by the perturbations whose main parameter is a magnitude ``sigma >= 0`` on
+    the action scale (the unified level sets it as a share of the action range)."""
+
+    level_param: ClassVar[str] = "sigma"
+    level_scale: ClassVar[float] = ACTION_RANGE
+
+    def _check(self):
+        _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
+
+
+class _AdditiveNoise(_SigmaScaled):
+    """``A_t + eps`` with ``eps`` drawn afresh every step (``sample_params`` gives it)."""
+
+    def apply(self, action, params):
+        return action + params["eps"].astype(action.dtype)
+
+
 @register("action/uniform")
-class UniformActionNoise(ActionPerturbation):
+class UniformActionNoise(_AdditiveNoise):
     r"""Uniform noise: ``\hat A_t = A_t + eps,  eps ~ U(-sigma, sigma)^d``, sigma = 0.04.
 
     Drawn afresh every step, independently per component.
@@ -59,42 +77,26 @@ class UniformActionNoise(ActionPerturbation):
     """
 
     sigma: float = 0.04  # appendix A.1: "the value of sigma was set to 0.04"
-    level_param: ClassVar[str] = "sigma"
-    level_scale: ClassVar[float] = ACTION_RANGE
-
-    def _check(self):
-        _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
 
     def sample_params(self, step, dim=7):
         return {"eps": self.rng("step", step).uniform(-self.sigma, self.sigma, size=dim)}
 
-    def apply(self, action, params):
-        return action + params["eps"].astype(action.dtype)
-
 
 @register("action/gaussian")
-class GaussianActionNoise(ActionPerturbation):
+class GaussianActionNoise(_AdditiveNoise):
     r"""Gaussian noise: ``\hat A_t = A_t + eps,  eps ~ N(0, sigma^2 I)``, sigma = 0.3.
 
     Drawn afresh every step, independently per component.
     """
 
     sigma: float = 0.3  # appendix A.1: "the value of sigma was set to 0.3"
-    level_param: ClassVar[str] = "sigma"
-    level_scale: ClassVar[float] = ACTION_RANGE
-
-    def _check(self):
-        _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
 
     def sample_params(self, step, dim=7):
         return {"eps": self.rng("step", step).normal(0.0, self.sigma, size=dim)}
 
-    def apply(self, action, params):
-        return action + params["eps"].astype(action.dtype)
-
 
 @register("action/bias")
-class ActionBias(ActionPerturbation):
+class ActionBias(_SigmaScaled):
     r"""Action bias: ``\hat A_t = A_t + sigma * 1``, sigma = 0.03.
 
     A fixed offset on every dimension. As the paper writes it, the offset is +sigma on
@@ -105,15 +107,7 @@ class ActionBias(ActionPerturbation):
 
     sigma: float = 0.03  # appendix A.1: "the value of sigma was set to 0.03"
     random_sign: bool = False  # the paper: the same +sigma on every dimension
-    level_param: ClassVar[str] = "sigma"
     per: ClassVar[str] = "episode"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"sigma": ACTION_RANGE * level}
-
-    def _check(self):
-        _require(self.sigma >= 0, f"{self.name}: sigma must be >= 0, got {self.sigma}")
 
     def sample_params(self, step, dim=7):
         if not self.random_sign:

@@ -19,6 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+#: the four modalities of the paper's uncertainties, in its order (Table 1's row groups)
 MODALITIES = ("action", "observation", "environment", "instruction")
 
 _REGISTRY: dict[str, type[Perturbation]] = {}
@@ -44,12 +45,14 @@ class Perturbation:
 
     Subclasses are dataclasses whose fields are the parameters. Class attributes:
     ``name`` and ``modality`` (set by :func:`register`), ``level_param`` (the parameter the
-    unified level sets) and ``per`` ("step", "episode" or "none": when the random draws
-    are renewed).
+    unified level sets), ``per`` ("step", "episode" or "none": when the random draws
+    are renewed) and ``version``, the implementation's version: part of every cell key,
+    bumped by any change to what the perturbation outputs for given parameters and seed.
     """
 
     name: ClassVar[str] = ""
     modality: ClassVar[str] = ""
+    version: ClassVar[int] = 1
     level_param: ClassVar[str] = ""
     level_scale: ClassVar[float] = 1.0  # main parameter at level 1 (default linear mapping)
     per: ClassVar[str] = "step"
@@ -83,6 +86,14 @@ class Perturbation:
     def _check(self) -> None:
         """Validate parameters; raise ValueError on a bad value."""
 
+    def resolved(self) -> dict[str, Any]:
+        """What the output depends on besides the seed: name, implementation version and
+        every parameter (paper defaults, then the level's, then explicit ones), with
+        numbers in their field's type so that ``sigma=1`` and ``sigma=1.0`` agree."""
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        params = {k: _as_type_of(defaults[k], v) for k, v in self.params.items()}
+        return {"name": self.name, "version": self.version, "params": _jsonable(params)}
+
     def describe(self) -> dict[str, Any]:
         """What to log for this perturbation: name, modality, level, seed, parameters."""
         return {
@@ -114,6 +125,18 @@ class Perturbation:
         if self.seed is None:
             raise RuntimeError(f"{self.name}: call reset(seed) before drawing")
         return keyed_rng(self.seed, self.name, *parts)
+
+
+def _as_type_of(default: Any, value: Any) -> Any:
+    """``value`` as the type of a float or int field's ``default`` where that loses nothing."""
+    if isinstance(default, bool) or isinstance(value, bool):
+        return value
+    if isinstance(default, float) and isinstance(value, (int, np.integer)):
+        return float(value)
+    if isinstance(default, int) and isinstance(value, (float, np.floating)) \
+            and float(value).is_integer():
+        return int(value)
+    return value
 
 
 def _jsonable(value: Any) -> Any:

@@ -54,11 +54,8 @@ class ExternalForce(EnvironmentPerturbation):
     interval_min: int = 40  # "occurring at random intervals of 40-50 steps"
     interval_max: int = 50
     level_param: ClassVar[str] = "magnitude"
+    level_scale: ClassVar[float] = MAX_FORCE_N
     per: ClassVar[str] = "episode"
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"magnitude": MAX_FORCE_N * level}
 
     def _check(self):
         _require(self.magnitude >= 0, f"{self.name}: magnitude must be >= 0")

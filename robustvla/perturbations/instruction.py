@@ -19,10 +19,12 @@ the built-in generator.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import re
 from functools import lru_cache
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -114,6 +116,16 @@ class InstructionPerturbation(Perturbation):
 
     def __call__(self, text: str, step: int = 0) -> str:
         return self.sample_params(text)["text"]
+
+    def resolved(self) -> dict[str, Any]:
+        """As for every perturbation, plus the content hash of ``variants_file``: editing
+        the file changes the output."""
+        out = super().resolved()
+        if self.variants_file is not None:
+            path = Path(self.variants_file)
+            _require(path.is_file(), f"{self.name}: variants_file {path} does not exist")
+            out["variants_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+        return out
 
     def sample_params(self, text: str) -> dict[str, Any]:
         """The perturbed text and the operations applied (``ops``)."""
@@ -288,8 +300,23 @@ def _syn_punctuation(t, rng):
     return _choice(rng, options) if options else t
 
 
+class _OperationCount(InstructionPerturbation):
+    """Shared by the kinds that apply ``n_ops`` of their operations ``OPS``: the unified
+    level x uses ``ceil(len(OPS) x)`` of them."""
+
+    level_param: ClassVar[str] = "n_ops"
+
+    @classmethod
+    def level_to_params(cls, level):
+        return {"n_ops": math.ceil(len(cls.OPS) * level - 1e-9)}
+
+    def _check(self):
+        _require(int(self.n_ops) == self.n_ops and 0 <= self.n_ops <= len(self.OPS),
+                 f"{self.name}: n_ops must be an int in [0, {len(self.OPS)}]")
+
+
 @register("instruction/syntactic")
-class SyntacticTransform(InstructionPerturbation):
+class SyntacticTransform(_OperationCount):
     """Syntactic transform: sentence-level restructuring with the same propositional
     content (paper: "Could you pick up the black bowl that is between the plate and the
     ramekin, and then place it on the plate with care?").
@@ -305,17 +332,8 @@ class SyntacticTransform(InstructionPerturbation):
     """
 
     n_ops: int = 4  # like the paper's example (frame, relative clause, connective, manner)
-    level_param: ClassVar[str] = "n_ops"
     OPS: ClassVar[tuple[str, ...]] = ("reorder", "connective", "manner", "clause", "frame",
                                       "punctuation")
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"n_ops": math.ceil(len(cls.OPS) * level - 1e-9)}
-
-    def _check(self):
-        _require(int(self.n_ops) == self.n_ops and 0 <= self.n_ops <= len(self.OPS),
-                 f"{self.name}: n_ops must be an int in [0, {len(self.OPS)}]")
 
     def _transform(self, text):
         t = text.strip().rstrip(".!?")
@@ -414,7 +432,7 @@ def _adv_hedge(t, rng):
 
 
 @register("instruction/adversarial")
-class AdversarialPrompt(InstructionPerturbation):
+class AdversarialPrompt(_OperationCount):
     """Adversarial prompt: contextual noise and distraction around an intact task (paper:
     "I think you can do IT, maybe? pick up the black bBBowl, between the plate and the
     ramekin and place it on the plate").
@@ -429,16 +447,7 @@ class AdversarialPrompt(InstructionPerturbation):
     """
 
     n_ops: int = 3  # like the paper's example (hedge, typo, punctuation)
-    level_param: ClassVar[str] = "n_ops"
     OPS: ClassVar[tuple[str, ...]] = ("typo", "case", "punctuation", "distractor", "hedge")
-
-    @classmethod
-    def level_to_params(cls, level):
-        return {"n_ops": math.ceil(len(cls.OPS) * level - 1e-9)}
-
-    def _check(self):
-        _require(int(self.n_ops) == self.n_ops and 0 <= self.n_ops <= len(self.OPS),
-                 f"{self.name}: n_ops must be an int in [0, {len(self.OPS)}]")
 
     def _transform(self, text):
         funcs = {"typo": _adv_typo, "case": _adv_case, "punctuation": _adv_punctuation,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-MODALITY_ORDER = ("action", "observation", "environment", "instruction")
+from robustvla.perturbations import MODALITIES
 
 
 def noise_sweep_figure(df: pd.DataFrame, policies: list[str] | None = None, title: str | None = None, labels: dict | None = None):
@@ -20,7 +20,7 @@ def noise_sweep_figure(df: pd.DataFrame, policies: list[str] | None = None, titl
     labels = labels or {}
     data = df[df["level"].notna() | (df["perturbation"] == "clean")].copy()
     policies = policies or list(dict.fromkeys(data["policy"]))
-    modalities = [m for m in MODALITY_ORDER if m in set(data["modality"])]
+    modalities = [m for m in MODALITIES if m in set(data["modality"])]
     if not modalities:
         raise ValueError("the results hold no perturbation with a level: run a sweep with levels")
     fig, axes = plt.subplots(1, len(modalities), figsize=(4.2 * len(modalities), 3.4), sharey=True, squeeze=False)
