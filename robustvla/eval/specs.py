@@ -82,6 +82,35 @@ class PerturbationSpec:
         parts = self.parts()
         return parts[0][1] if len(parts) == 1 else None
 
+    def resolved(self) -> str | dict | list[dict]:
+        """What the episodes' perturbations are, besides the episode seed: ``"clean"``; for
+        ``mixed``, the input- and output-side pools it draws from; else each perturbation in
+        the order written, as its name, implementation version and full parameters after the
+        level and the explicit ones (``Perturbation.resolved``)."""
+        from robustvla import perturbations as P
+
+        if self.text == "clean":
+            return "clean"
+        if self.text == "mixed":
+            return {"mixed": {side: [P.make(n).resolved() for n in names]
+                              for side, names in (("input", P.INPUT_SIDE),
+                                                  ("output", P.OUTPUT_SIDE))}}
+        return [P.make(n, level=lvl, **params).resolved() for n, lvl, params in self.parts()]
+
+    @property
+    def slug(self) -> str:
+        """A readable, file-name-safe label: each name with its main parameter's value
+        (``action-gaussian-sigma0.3``); the same for every spelling of the same perturbation."""
+        from robustvla import perturbations as P
+
+        if self.text in ("clean", "mixed"):
+            return self.text
+        labels = []
+        for item in self.resolved():
+            main = P.registry()[item["name"]].level_param
+            labels.append(f"{item['name'].replace('/', '-')}-{main}{item['params'][main]:g}")
+        return "_plus_".join(labels)
+
 
 def episode_seed(base_seed: int, suite: str, task: int, index: int) -> int:
     """Seed of episode ``index`` of a task: independent of the policy and the perturbation."""
@@ -105,7 +134,6 @@ class EnvSettings:
         from robustvla.envs.libero_env import check_physics
 
         check_physics(self.physics)
-
 
 
 @dataclass(frozen=True)
@@ -136,14 +164,25 @@ class Cell:
 
     @property
     def key(self) -> str:
-        """Folder name of the cell's results: a readable prefix + a hash of every param but
-        ``episodes`` (episode ``i`` is the same episode whatever the count, so a cell can grow)."""
+        """Folder name of the cell's results: ``<suite>_t<task>_<perturbation slug>_<hash>``.
+
+        The hash covers what the episodes depend on: policy and policy version, suite, task,
+        base seed, env settings, the simulation's version (``envs.ENV_VERSION``) and the
+        perturbation as resolved (names, implementation versions, full parameters), not as
+        written: ``action/gaussian``, ``action/gaussian@0.15`` and
+        ``action/gaussian:sigma=0.3`` are one cell, and a new implementation version is a
+        new cell. ``episodes`` is left out: episode ``i`` is the same episode whatever the
+        count, so a cell can grow."""
+        from robustvla import envs
+
+        spec = PerturbationSpec(self.perturbation)
         params = self.to_params()
         params.pop("episodes")
+        params["perturbation"] = spec.resolved()
+        params["env_version"] = envs.ENV_VERSION
         blob = json.dumps(params, sort_keys=True)
         h = hashlib.sha256(blob.encode()).hexdigest()[:12]
-        pert = self.perturbation.replace("/", "-").replace(":", "_").replace("+", "_plus_").replace("@", "_at_")
-        return f"{self.suite}_t{self.task}_{pert}_{h}"
+        return f"{self.suite}_t{self.task}_{spec.slug}_{h}"
 
     def episode(self, index: int) -> tuple[int, int]:
         """(init state, episode seed) of episode ``index``."""
