@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -332,6 +333,18 @@ def test_observation_shapes_dtypes(name, hw):
     assert out.shape == img.shape and out.dtype == np.uint8
     assert np.array_equal(img, keep)
     assert not np.array_equal(out, img)
+
+
+@pytest.mark.parametrize("name", OBSERVATION)
+def test_observation_takes_read_only_and_flipped_frames(name):
+    img = texture(32, 40)
+    view = img[::-1, ::-1]  # negative strides, as a frame turned by slicing
+    view.flags.writeable = False
+    p = P.make(name).reset(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = p(view, step=1)
+    assert np.array_equal(out, p(np.ascontiguousarray(view), step=1))
 
 
 @pytest.mark.parametrize("name", OBSERVATION)

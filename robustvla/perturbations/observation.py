@@ -54,9 +54,9 @@ def _batch_of_one(params: dict[str, Any]) -> dict[str, Any]:
         if v.ndim == 0:
             out[key] = torch.tensor([v.item()], dtype=torch.float64)
         elif v.ndim == 2:
-            out[key] = torch.from_numpy(v)[None, None]
+            out[key] = torch.from_numpy(np.array(v))[None, None]
         elif v.ndim == 3:
-            out[key] = torch.from_numpy(v).permute(2, 0, 1)[None]
+            out[key] = torch.from_numpy(np.array(v)).permute(2, 0, 1)[None]
         else:
             raise ValueError(f"cannot batch parameter {key!r} of shape {v.shape}")
     return out
@@ -97,7 +97,8 @@ class ObservationPerturbation(Perturbation):
         """Apply drawn ``params`` to a uint8 (H, W, C) image; returns a new uint8 image."""
         torch = _torch()
         img = _as_image(image, self.name)
-        x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)[None]
+        # a copy: frames may be read-only or flipped (negative strides), which torch refuses
+        x = torch.from_numpy(np.array(img)).permute(2, 0, 1)[None]
         out = self.apply_torch(x.to(getattr(torch, self.uint8_dtype)), _batch_of_one(params),
                                peak=255.0, quantize=True)
         out = out[0].round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0)
