@@ -21,14 +21,18 @@ objective's PGD steps on the action noise reuse one prefix).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from huggingface_hub import hf_hub_download
+from safetensors.torch import load_file
 from torch import Tensor, nn
 from transformers import DynamicCache
 
+from lerobot.configs import PreTrainedConfig
 from lerobot.policies.common.flow_matching import euler_integrate
 from lerobot.policies.common.vla_utils import make_att_2d_masks, prepare_attention_masks_4d
 from lerobot.policies.pi0 import modeling_pi0
@@ -347,12 +351,6 @@ class RobustPI0Policy(PI0Policy):
     def from_lerobot_pi0(cls, pretrained_name_or_path: str | Path, strict: bool = True, **config_overrides) -> "RobustPI0Policy":
         """A lerobot ``pi0`` checkpoint (e.g. a LIBERO fine-tune: folder or hub id, needs the
         files locally or internet) loaded into this code at ``size="full"`` (lerobot's key fixes)."""
-        import dataclasses
-
-        from safetensors.torch import load_file
-
-        from lerobot.configs import PreTrainedConfig
-
         lerobot_cfg = PreTrainedConfig.from_pretrained(pretrained_name_or_path)
         fields = {f.name: getattr(lerobot_cfg, f.name) for f in dataclasses.fields(lerobot_cfg) if f.init}
         fields.update({"size": "full", **config_overrides})
@@ -361,8 +359,6 @@ class RobustPI0Policy(PI0Policy):
         if path.is_dir():
             model_file = path / "model.safetensors"
         else:
-            from huggingface_hub import hf_hub_download
-
             model_file = hf_hub_download(str(pretrained_name_or_path), "model.safetensors")
         state = policy._fix_pytorch_state_dict_keys(load_file(str(model_file)), policy.config)
         state = {k if k.startswith("model.") else f"model.{k}": v for k, v in state.items()}
