@@ -137,6 +137,7 @@ def test_describe_is_json_and_reports_parameters(name):
     p = P.make(name, level=0.5).reset(3)
     d = json.loads(json.dumps(p.describe()))
     assert d["name"] == name and d["level"] == 0.5 and d["seed"] == 3
+    assert d["version"] == P.registry()[name].version
     assert set(d["params"]) == set(p.params)
 
 

@@ -95,9 +95,10 @@ class Perturbation:
         return {"name": self.name, "version": self.version, "params": _jsonable(params)}
 
     def describe(self) -> dict[str, Any]:
-        """What to log for this perturbation: name, modality, level, seed, parameters."""
+        """What to log for this perturbation: name, version, modality, level, seed, parameters."""
         return {
             "name": self.name,
+            "version": self.version,
             "modality": self.modality,
             "level": self.level,
             "seed": self.seed,
