@@ -429,7 +429,8 @@ def _log_cell(cell: Cell, episodes: list[dict], summary: dict, folder: Path, pro
     from robustvla.track import experiment_name, find_run, log_dataframe, start_run
     from robustvla.track.versions import package_versions
 
-    params = {**cell.to_params(), "profile": profile, **package_versions()}
+    # the cell key: the run follows the resolved perturbation and the implementation versions
+    params = {**cell.to_params(), "cell_key": cell.key, "profile": profile, **package_versions()}
     exp = experiment_name("eval", profile)
     found = find_run(exp, params)
     if found is not None:
