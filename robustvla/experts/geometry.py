@@ -5,12 +5,14 @@ body and its descendants); its shape is the union of its *collision* geoms (thos
 non-zero ``contype`` or ``conaffinity``), whose surface points are taken from mesh vertices,
 box corners, or sampled rims of cylinders/capsules/spheres.
 
-Example:
+The body-tree and geom look-ups are :mod:`robustvla.envs.geometry`'s, on the env's model.
+
+Example (needs the LIBERO simulator):
     >>> import robustvla.envs as envs
-    >>> env = envs.make("libero_spatial", task=0, render_every=10**6, cameras=("image",))
-    >>> _ = env.reset(seed=0)
-    >>> lo, hi = object_aabb(env, "plate_1")
-    >>> bool(hi[2] > lo[2])
+    >>> env = envs.make("libero_spatial", task=0, render_every=10**6, cameras=("image",))  # doctest: +SKIP
+    >>> _ = env.reset(seed=0)  # doctest: +SKIP
+    >>> lo, hi = object_aabb(env, "plate_1")  # doctest: +SKIP
+    >>> bool(hi[2] > lo[2])  # doctest: +SKIP
     True
 """
 
@@ -18,6 +20,8 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
+
+from robustvla.envs import geometry as EG
 
 _CIRCLE = np.stack([np.cos(np.linspace(0, 2 * np.pi, 16, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 16, endpoint=False))], 1)
 
@@ -41,36 +45,40 @@ def body_id(env, name: str) -> int:
     return int(bid)
 
 
+def root_body(env, body: int) -> int:
+    """The top-level body (a child of the world) that ``body`` belongs to."""
+    return EG.root_body(_m(env), body)
+
+
 def subtree_bodies(env, root: int) -> np.ndarray:
     """Ids of ``root`` and all bodies below it."""
-    m = _m(env)
-    ids = [root]
-    for b in range(root + 1, m.nbody):
-        p = int(m.body_parentid[b])
-        if p in ids:
-            ids.append(b)
-    return np.array(ids)
+    return EG.subtree_bodies(_m(env), root)
 
 
 def collision_geoms(env, name: str) -> np.ndarray:
     """Collision geom ids of object ``name`` (its whole body subtree)."""
+    return EG.collision_geoms(_m(env), subtree_bodies(env, body_id(env, name)))
+
+
+def _geom_pose(env, gid: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """One geom's type, size, world rotation (3, 3) and world position at the current state."""
+    m, d = _m(env), _d(env)
+    return int(m.geom_type[gid]), m.geom_size[gid], d.geom_xmat[gid].reshape(3, 3), d.geom_xpos[gid]
+
+
+def _mesh_vertices(env, gid: int) -> np.ndarray:
+    """The local vertices (n, 3) of a mesh geom."""
     m = _m(env)
-    bodies = tuple(int(b) for b in subtree_bodies(env, body_id(env, name)))
-    mask = np.isin(m.geom_bodyid, bodies) & ((m.geom_contype != 0) | (m.geom_conaffinity != 0))
-    return np.flatnonzero(mask)
+    mid = int(m.geom_dataid[gid])
+    a, n = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
+    return m.mesh_vert[a : a + n]
 
 
 def geom_points(env, gid: int) -> np.ndarray:
     """Surface points (N, 3), world frame, of one geom at the current state."""
-    m, d = _m(env), _d(env)
-    t = int(m.geom_type[gid])
-    size = m.geom_size[gid]
-    R = d.geom_xmat[gid].reshape(3, 3)
-    p = d.geom_xpos[gid]
+    t, size, R, p = _geom_pose(env, gid)
     if t == mujoco.mjtGeom.mjGEOM_MESH:
-        mid = int(m.geom_dataid[gid])
-        a, n = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
-        local = m.mesh_vert[a : a + n]
+        local = _mesh_vertices(env, gid)
     elif t == mujoco.mjtGeom.mjGEOM_BOX:
         local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * size
     elif t in (mujoco.mjtGeom.mjGEOM_CYLINDER, mujoco.mjtGeom.mjGEOM_CAPSULE):
@@ -114,15 +122,9 @@ def geom_boxes(env, name: str) -> tuple[np.ndarray, np.ndarray]:
 def geom_obb(env, gid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Oriented bounding box of one geom at the current state: ``(centre (3,), rotation (3, 3),
     half sizes (3,))`` in the world frame (None for planes and height fields)."""
-    m, d = _m(env), _d(env)
-    t = int(m.geom_type[gid])
-    size = m.geom_size[gid]
-    R = d.geom_xmat[gid].reshape(3, 3)
-    p = d.geom_xpos[gid]
+    t, size, R, p = _geom_pose(env, gid)
     if t == mujoco.mjtGeom.mjGEOM_MESH:
-        mid = int(m.geom_dataid[gid])
-        a, n = int(m.mesh_vertadr[mid]), int(m.mesh_vertnum[mid])
-        v = m.mesh_vert[a : a + n]
+        v = _mesh_vertices(env, gid)
         lo, hi = v.min(0), v.max(0)
         return p + R @ ((lo + hi) / 2), R, (hi - lo) / 2
     if t == mujoco.mjtGeom.mjGEOM_BOX:
@@ -168,12 +170,6 @@ def obb_xy_distance(xy: np.ndarray, obbs) -> np.ndarray:
     diff[..., :2] = xy[:, None, :] - c[None, :, :2]
     local = np.einsum("kji,nkj->nki", R, diff)
     return np.linalg.norm(np.maximum(np.abs(local) - h[None], 0.0), axis=-1)
-
-
-def rect_distance(xy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Distances (n, k) from points ``xy`` (n, 2) to axis-aligned rectangles ``[lo, hi]`` (k, 2)."""
-    d = np.maximum(np.maximum(lo[None] - xy[:, None], xy[:, None] - hi[None]), 0.0)
-    return np.linalg.norm(d, axis=-1)
 
 
 def footprint(points: np.ndarray, step_deg: float = 3.0) -> tuple[float, float, float]:

@@ -92,16 +92,8 @@ def _supports(env, name: str, geoms: np.ndarray, exclude: np.ndarray) -> frozens
         other = g2 if g1 in gs else g1 if g2 in gs else None
         if other is None or other in ex or c.pos[2] > lo + 0.015:
             continue
-        out.add(_root_of(env, int(m.geom_bodyid[other])))
+        out.add(G.root_body(env, int(m.geom_bodyid[other])))
     return frozenset(out)
-
-
-def _root_of(env, body: int) -> int:
-    """The top-level body (child of the world) that ``body`` belongs to."""
-    m = env.sim.model._model
-    while int(m.body_parentid[body]) != 0:
-        body = int(m.body_parentid[body])
-    return body
 
 
 def _set_xy(env, name: str, xy: np.ndarray) -> None:
@@ -155,7 +147,7 @@ def perturb_start(
 
     # -- objects: group stacks (an object resting on another movable object moves with it)
     geoms = {n: G.collision_geoms(base, n) for n in names}
-    root_to_name = {_root_of(base, int(G.body_id(base, n))): n for n in names}
+    root_to_name = {G.root_body(base, int(G.body_id(base, n))): n for n in names}
     support = {n: _supports(base, n, geoms[n], geoms[n]) for n in names}
     parent = {}
     for n in names:
