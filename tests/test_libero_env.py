@@ -83,8 +83,9 @@ def test_render_only_every_k_steps_and_rerender_from_state(spatial_env):
         seen = []
         for _ in range(6):
             obs, *_, info = env.step(NOOP)
-            seen.append(("pixels" in obs, info["rendered"]))
-        assert seen == [(False, False), (False, False), (True, True)] * 2
+            assert obs in env.observation_space  # steps that do not render repeat the last frame
+            seen.append(info["rendered"])
+        assert seen == [False, False, True] * 2
         state = env.get_sim_state()
         live = obs["pixels"]["image"]
         env.step(np.array([0.5, 0.5, 0, 0, 0, 0, 1.0]))

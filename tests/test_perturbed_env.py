@@ -1,9 +1,11 @@
 """PerturbedEnv on the real LIBERO simulator (64 px, a few steps): every modality at its
-site, the simulator side of the environment perturbations, paired seeds, instability."""
+site, the simulator side of the environment perturbations, paired seeds, instability, and
+episodes equal to digests recorded before the wrapper stack was split by concern."""
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 from pathlib import Path
 
 import gymnasium as gym
@@ -12,7 +14,11 @@ import pytest
 
 import robustvla.envs as envs
 from robustvla import perturbations as P
-from robustvla.envs import sim_perturbations as S
+from robustvla.envs.distractor_bddl import distractor_candidates, scene_categories
+from robustvla.envs.distractors import DistractorLiberoEnv
+from robustvla.envs.external_force import EndEffectorForce
+from robustvla.envs.geometry import distance_to_box
+from robustvla.envs.lighting import SceneLighting
 from robustvla.envs.perturbed import FORCE, LIGHTING, OBJECTS
 from robustvla.eval.rollout import RandomPolicy, rollout
 
@@ -42,6 +48,19 @@ def render_every(env, every):
         env.render_every = before
 
 
+@contextlib.contextmanager
+def robosuite_loop(env):
+    """Step with robosuite's own control loop (its ``sim.step`` is one physics substep)."""
+    before = getattr(env, "physics", None)
+    if before is not None:
+        env.physics = "robosuite"
+    try:
+        yield env
+    finally:
+        if before is not None:
+            env.physics = before
+
+
 def actions(n, seed=0):
     a = np.random.default_rng(seed).uniform(-0.5, 0.5, size=(n, 7))
     a[:, 6] = -1.0
@@ -58,7 +77,8 @@ def episode(env, seed, acts):
     frames, executed, pos = [obs["pixels"]["image"]], [], [obs["agent_pos"]]
     for a in acts:
         obs, _, _, _, info = env.step(a)
-        if "pixels" in obs:
+        assert obs in env.observation_space
+        if info["rendered"]:
             frames.append(obs["pixels"]["image"])
         executed.append(info.get("executed_action", a))
         pos.append(obs["agent_pos"])
@@ -122,10 +142,10 @@ def test_external_force_moves_the_end_effector_for_its_steps_only(spatial_env, m
     assert push_steps & set(range(n)) == {3, 4, 6, 7, 9}
     with render_every(env0, 10**6):
         _, _, clean_pos = episode(env0, 0, [NOOP] * n)
-    with render_every(env0, 10**6), wrapped(env0, [force]) as env:
+    with render_every(env0, 10**6), robosuite_loop(env0), wrapped(env0, [force]) as env:
         env.reset(seed=0, options=INIT)
         sim = env.unwrapped.sim
-        body = S.EndEffectorForce(env.unwrapped).body_id
+        body = EndEffectorForce(env.unwrapped).body_id
         substeps: list[np.ndarray] = []
         real_step = sim.step
 
@@ -153,7 +173,7 @@ def test_external_force_moves_the_end_effector_for_its_steps_only(spatial_env, m
 
 def test_lighting_changes_pixels_and_is_reapplied_after_reset(spatial_env):
     clean_obs, _ = spatial_env.reset(seed=0, options=INIT)
-    clean_lights = S.SceneLighting(spatial_env).current()
+    clean_lights = SceneLighting(spatial_env).current()
     light = P.make(LIGHTING)
     with wrapped(spatial_env, [light]) as env:
         model = env.unwrapped.sim.model
@@ -173,7 +193,7 @@ def test_lighting_changes_pixels_and_is_reapplied_after_reset(spatial_env):
         # a wrapper without lighting resets to the clean lights (even if left lit)
         with wrapped(spatial_env, ["action/bias"]) as other:
             other.reset(seed=0, options=INIT)
-            assert S.SceneLighting(spatial_env).is_clean()
+            assert SceneLighting(spatial_env).is_clean()
     for f, v in clean_lights.items():
         np.testing.assert_array_equal(getattr(spatial_env.sim.model, f), v)
     np.testing.assert_array_equal(spatial_env.reset(seed=0, options=INIT)[0]["pixels"]["image"],
@@ -261,19 +281,19 @@ def distractor_env(spatial_env):
 def test_distractors_are_near_visible_and_from_other_tasks(distractor_env, spatial_env):
     env = distractor_env
     scene = env.unwrapped
-    assert isinstance(scene, S.DistractorLiberoEnv) and scene is not spatial_env
+    assert isinstance(scene, DistractorLiberoEnv) and scene is not spatial_env
     obs, info = env.reset(seed=0, options=INIT)
     placed = info["distractors"]
     assert len(placed) == 3 and not scene.last_placement["failed"]
-    here = S.scene_categories(spatial_env.bddl_file)
-    candidates = S.distractor_candidates(spatial_env.bddl_file)
+    here = scene_categories(spatial_env.bddl_file)
+    candidates = distractor_candidates(spatial_env.bddl_file)
     positions = scene.object_positions()
     anchors = scene.anchors()  # footprints of the bowl (target) and the plate (goal)
     assert scene.anchor_names() == {"target": "akita_black_bowl_1", "goal": "plate_1"}
     for d in placed:
         assert d["category"] not in here and d["category"] in candidates
         assert d["name"] in scene.robosuite_env.objects_dict
-        near = min(S.distance_to_box(positions[d["name"]], anchors[k]) for k in ("target", "goal"))
+        near = min(distance_to_box(positions[d["name"]], anchors[k]) for k in ("target", "goal"))
         assert near <= 0.15 + 0.01, d  # (1 cm: the settle steps)
     pixels = scene.distractor_pixels()
     assert all(pixels[d["name"]] >= scene.min_pixels for d in placed), pixels
@@ -304,8 +324,10 @@ def test_distractor_positions_are_seeded(distractor_env, spatial_env):
     with render_every(spatial_env, 10**6), wrapped(spatial_env, [OBJECTS]) as again:
         assert again.unwrapped is env.unwrapped
         obs, info = again.reset(seed=0, options=INIT)
-        assert info["distractors"] == a and "pixels" in obs
-        assert "pixels" not in again.step(NOOP)[0]  # follows the env given's render_every
+        assert info["distractors"] == a and info["rendered"]
+        obs, _, _, _, info = again.step(NOOP)
+        assert not info["rendered"]  # follows the env given's render_every
+        assert obs in again.observation_space  # the last frame, repeated
 
 
 def test_success_check_works_with_distractors(distractor_env):
@@ -323,3 +345,92 @@ def test_success_check_works_with_distractors(distractor_env):
         if terminated:
             break
     assert any(successes) and terminated and reward == 1.0
+
+
+# ---------------------------------------------------------------------------------------
+# the same episodes as before the split into one wrapper per concern
+GOLDEN_SPECS = {
+    "clean": [],
+    "action/gaussian": ["action/gaussian"],
+    "observation/shift": ["observation/shift"],
+    "instruction/lexical": ["instruction/lexical"],
+    "environment/external_force": [("environment/external_force", {"interval_min": 3, "interval_max": 3})],
+    "environment/lighting": ["environment/lighting"],
+    "environment/irrelevant_objects": ["environment/irrelevant_objects"],
+    "mixed": ["action/gaussian", "observation/dead_pixel", "instruction/syntactic", "environment/lighting",
+              ("environment/external_force", {"interval_min": 3, "interval_max": 3})],
+    "instability": [("environment/external_force", {"magnitude": 1e9, "interval_min": 2, "interval_max": 2})],
+}
+
+
+def golden_digests(env, spec: str, steps: int = 12, every: int = 2) -> tuple[str, str]:
+    """(state digest, pixel digest) of a seeded perturbed episode: libero_spatial task 0,
+    init state 0, seed 7, a fixed action sequence, rendering every ``every`` steps."""
+    perts = [P.make(p) if isinstance(p, str) else P.make(p[0], **p[1]) for p in GOLDEN_SPECS[spec]]
+    acts = np.random.default_rng(123).uniform(-0.6, 0.6, size=(steps, 7))
+    acts[:, 6] = np.where(np.arange(steps) < steps // 2, -1.0, 1.0)
+    state, pixels = hashlib.sha256(), hashlib.sha256()
+
+    def arr(h, x):
+        x = np.ascontiguousarray(x)
+        h.update(f"{x.dtype}{x.shape}".encode())
+        h.update(x.tobytes())
+
+    def record(obs, info, reward=0.0, terminated=False, truncated=False):
+        arr(state, obs["agent_pos"])
+        state.update(repr((obs["task"], float(reward), bool(terminated), bool(truncated), bool(info["success"]),
+                           info.get("failure_reason"), info.get("instruction_original"),
+                           info.get("perturbation_seed"), bool(info.get("rendered", True)))).encode())
+        for k in ("executed_action", "policy_action", "external_force"):
+            if k in info:
+                arr(state, np.asarray(info[k], dtype=np.float64))
+        for d in info.get("distractors", []):
+            state.update(repr((d["name"], d["anchor"], d["attempt"])).encode())
+            arr(state, np.asarray(d["position"], dtype=np.float64))
+        if info.get("rendered", True):
+            for key in sorted(obs["pixels"]):
+                arr(pixels, obs["pixels"][key])
+                arr(pixels, info["pixels_clean"][key])
+
+    before = env.render_every
+    penv = envs.PerturbedEnv(env, perts)
+    try:
+        env.render_every = every
+        obs, info = penv.reset(seed=7, options={"init_state": 0})
+        record(obs, info)
+        for a in acts:
+            obs, reward, terminated, truncated, info = penv.step(a)
+            record(obs, info, reward, terminated, truncated)
+            if terminated or truncated:
+                break
+    finally:
+        env.render_every = before
+        penv.detach()
+    return state.hexdigest()[:16], pixels.hexdigest()[:16]
+
+
+#: (state, pixels) digests of golden_digests, recorded with the single-class PerturbedEnv the
+#: stack replaced; pixels are compared where the renderer draws the recorded clean frame
+GOLDEN_RENDERER = 'e799b244f367001b'
+GOLDEN = {
+    'clean': ('e14c45d57f510231', '421d25761a456973'),
+    'action/gaussian': ('c0e0989439543a0c', '45cc7daa838d82ad'),
+    'observation/shift': ('e14c45d57f510231', '7e897d3a21b51faa'),
+    'instruction/lexical': ('002205fd00507256', '421d25761a456973'),
+    'environment/external_force': ('c9d322c91ea31c6b', 'd9f0a70d0f105d57'),
+    'environment/lighting': ('e14c45d57f510231', 'a194984b4f39ed64'),
+    'environment/irrelevant_objects': ('e197b94ca45a0b82', 'fc1719423af45cc3'),
+    'mixed': ('b6b0f4995a1eb178', 'c387f699276a9288'),
+    'instability': ('62336013465d3152', '31a046069d6ed0c7'),
+}
+
+
+@pytest.mark.parametrize("spec", list(GOLDEN))
+def test_episodes_match_the_recorded_digests(spatial_env, distractor_env, spec, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the instability case: MuJoCo would write MUJOCO_LOG.TXT here
+    state, pixels = golden_digests(spatial_env, spec)
+    assert state == GOLDEN[spec][0]
+    frame = spatial_env.reset(seed=7, options=INIT)[0]["pixels"]["image"]
+    if hashlib.sha256(frame.tobytes()).hexdigest()[:16] != GOLDEN_RENDERER:
+        pytest.skip("this renderer draws other pixels than the one the digests were recorded with")
+    assert pixels == GOLDEN[spec][1]

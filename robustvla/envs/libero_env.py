@@ -11,10 +11,12 @@ trained on:
 - after every reset 10 no-op settle steps; episode limits 280/280/300/520 steps for
   libero_spatial / object / goal / 10.
 
-Fast path (on this CPU rendering dominates): images are rendered only on steps where
-``step_count % render_every == 0`` (the observation has no ``pixels`` key on other steps,
-``info["rendered"]`` says which); ``lite=True`` turns shadows and reflections off;
-``fast_visuals=True`` swaps the heaviest visual meshes for decimated copies
+Every observation matches ``observation_space``. Fast path (on this CPU rendering
+dominates): images are rendered only on steps where ``step_count % render_every == 0``; on
+the other steps ``pixels`` repeats the last rendered frames (copies) and ``info["rendered"]``
+is False, so a policy that needs fresh images queries on rendered steps (``render_every``
+equal to the actions it executes per query, as the evaluation does). ``lite=True`` turns
+shadows and reflections off; ``fast_visuals=True`` swaps the heaviest visual meshes for decimated copies
 (:mod:`robustvla.envs.fast_visuals`); ``msaa=False`` renders without the offscreen buffer's
 multisampling (MuJoCo's ``vis.quality.offsamples``, 4 by default); resets never reload the
 model (``hard_reset=False``).
@@ -39,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import io
-import math
 import os
 import time
 from typing import Any
@@ -63,8 +64,6 @@ def check_physics(physics: str) -> str:
     if physics not in PHYSICS:
         raise ValueError(f"unknown physics {physics!r}; valid: {list(PHYSICS)}")
     return physics
-
-
 
 
 @functools.cache
@@ -113,13 +112,17 @@ def init_states(suite: str, task: int) -> np.ndarray:
 
 
 def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
-    """Quaternion (x, y, z, w) to axis-angle (3,), as robosuite's ``quat2axisangle``."""
-    q = np.asarray(quat_xyzw, dtype=np.float64)
-    w = float(np.clip(q[3], -1.0, 1.0))
-    den = math.sqrt(max(1.0 - w * w, 0.0))
-    if den < 1e-10:
-        return np.zeros(3)
-    return q[:3] * 2.0 * math.acos(w) / den
+    """Quaternion (x, y, z, w) to axis-angle (3,) by robosuite's ``quat2axisangle``: the
+    LIBERO state's convention (angle ``2 acos(w)`` in [0, 2 pi], the quaternion's sign kept)."""
+    from robosuite.utils.transform_utils import quat2axisangle  # robosuite is slow to import
+
+    return quat2axisangle(np.array(quat_xyzw, dtype=np.float64))  # a copy: it clips w in place
+
+
+def instruction_space() -> spaces.Text:
+    """The space of a task instruction (``obs["task"]``): LIBERO's characters, at most
+    :data:`MAX_INSTRUCTION_LEN` of them."""
+    return spaces.Text(MAX_INSTRUCTION_LEN, charset=_CHARSET)
 
 
 class LiberoEnv(gym.Env):
@@ -174,7 +177,7 @@ class LiberoEnv(gym.Env):
             {
                 "pixels": spaces.Dict({c: image_space for c in self.cameras}),
                 "agent_pos": spaces.Box(-np.inf, np.inf, (8,), np.float32),
-                "task": spaces.Text(MAX_INSTRUCTION_LEN, charset=_CHARSET),
+                "task": instruction_space(),
             }
         )
         self.action_space = spaces.Box(-1.0, 1.0, (7,), np.float32)
@@ -282,10 +285,19 @@ class LiberoEnv(gym.Env):
         gripper = data.qpos[robot._ref_gripper_joint_pos_indexes]
         return np.concatenate([eef_pos, quat_to_axis_angle(quat_xyzw), gripper]).astype(np.float32)
 
+    #: the last rendered frames, repeated (as copies) on the steps that do not render
+    _frames: dict[str, np.ndarray] | None = None
+
     def _observation(self, render: bool) -> dict[str, Any]:
+        """The observation; ``pixels`` are new frames when ``render`` (or none was rendered
+        yet), else copies of the last ones. The state is read before rendering: a render runs
+        the forward kinematics first, and the state is the one the physics step left."""
         obs: dict[str, Any] = {"agent_pos": self.agent_pos(), "task": self.instruction}
-        if render:
-            obs["pixels"] = self.render_cameras()
+        if render or self._frames is None:
+            self._frames = self.render_cameras()
+            obs["pixels"] = self._frames
+        else:
+            obs["pixels"] = {k: v.copy() for k, v in self._frames.items()}
         return obs
 
     def render(self) -> np.ndarray:

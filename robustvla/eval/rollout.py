@@ -100,7 +100,7 @@ def rollout(
             pol_s += time.perf_counter() - t0
             n_queries += 1
             queue = list(chunk[:n_action_steps])
-            if keep_frames and "pixels" in obs:
+            if keep_frames and "pixels" in obs and info.get("rendered", True):  # a new frame, not a repeat
                 frames.append(next(iter(obs["pixels"].values())))
         action = queue.pop(0)
         planned.append(np.asarray(action))
@@ -150,7 +150,7 @@ def _reset_policy(policy, seed: int | None) -> None:
 
 def _record_step(rec, base, step: int, obs: dict, info: dict, action) -> None:
     rec.set_step(step, sim_time=step * 0.05)
-    if "pixels" in obs:
+    if "pixels" in obs and info.get("rendered", True):  # a new frame, not a repeat
         rec.log_cameras(obs["pixels"], kind="observed")  # as the policy saw it (perturbed)
         rec.log_cameras(info.get("pixels_clean", obs["pixels"]), kind="rendered")  # the clean render
     rec.log_action("policy", action)

@@ -1,11 +1,11 @@
 """The paper's Fig. 2: the 17 perturbations across the four modalities, on LIBERO.
 
-Data come from :mod:`robustvla.envs.perturbed` (``example_frames``, ``example_actions``,
-``example_instructions``); these helpers only draw them.
+Data come from :mod:`robustvla.figures.perturbation_examples` (``example_frames``,
+``example_actions``, ``example_instructions``); these helpers only draw them.
 
 Example:
     >>> import numpy as np
-    >>> from robustvla.envs.perturbed import example_actions, smooth_actions
+    >>> from robustvla.figures.perturbation_examples import example_actions, smooth_actions
     >>> clean = smooth_actions(60, seed=0)
     >>> fig = action_traces(clean, example_actions(clean, seed=0))
     >>> len(fig.axes)
@@ -89,7 +89,7 @@ def image_panels(axes, frames: Mapping[str, np.ndarray], names: Sequence[str], n
 
 def image_overview(examples, size: float = 1.9):
     """Two rows on one LIBERO frame: clean + the 6 observation perturbations, clean + the 3
-    environment perturbations (``examples``: :class:`robustvla.envs.perturbed.ExampleFrames`)."""
+    environment perturbations (``examples``: :class:`robustvla.figures.perturbation_examples.ExampleFrames`)."""
     import matplotlib.pyplot as plt
 
     frames, notes = examples.frames, examples.notes
