@@ -4,14 +4,49 @@ Each notebook in ``notebooks/`` runs with ``profile=<profile>`` (and ``reports_d
 given); the executed copy goes to ``<reports>/<profile>/notebooks/``. It is written under a
 temporary name and moved into place only when every cell succeeded, so a failed re-run never
 replaces a good executed notebook (the failed one is kept as ``*.failed.ipynb``).
+
+With ``progress=True`` the terminal shows the notebook, its current cell (papermill's progress
+bar, named by the cell's ``# papermill_description=`` comment) and everything the cell prints,
+including the progress bars of demos, training and sweeps with their ETAs. The kernel talks to
+papermill over IPC sockets, not TCP: nothing readable on the network, and so no ipykernel
+warning about unencrypted TCP.
 """
 
 from __future__ import annotations
 
+import ast
+import contextlib
 import os
+import sys
 from pathlib import Path
 
+from jupyter_client import AsyncKernelManager
+
 from robustvla.profiles import PROJECT_ROOT, get_profile
+
+# tqdm in a kernel without ipywidgets warns once per notebook, then draws text bars (which we forward)
+KERNEL_WARNING_FILTERS = "ignore:IProgress not found"
+
+
+class IPCKernelManager(AsyncKernelManager):
+    """A kernel on local IPC sockets (files in Jupyter's runtime folder) instead of TCP ports."""
+
+    def __init__(self, **kwargs):
+        super().__init__(transport="ipc", **kwargs)
+
+
+@contextlib.contextmanager
+def _kernel_warning_filters():
+    """Warning filters for the kernels started inside (``PYTHONWARNINGS`` is read at start-up)."""
+    old = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [old, KERNEL_WARNING_FILTERS]))
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("PYTHONWARNINGS")
+        else:
+            os.environ["PYTHONWARNINGS"] = old
 
 NOTEBOOK_DIR = PROJECT_ROOT / "notebooks"
 
@@ -20,9 +55,10 @@ def list_notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
     return sorted(p for p in Path(directory).glob("[0-9]*.ipynb"))
 
 
-def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_dir: Path | None = None, parameters: dict | None = None) -> Path:
-    """Execute one notebook with papermill; returns the executed copy. Raises on a failing cell."""
-    import papermill as pm
+def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_dir: Path | None = None, parameters: dict | None = None, progress: bool = False) -> Path:
+    """Execute one notebook with papermill; returns the executed copy. Raises on a failing cell.
+    ``progress``: show the current cell and forward the cells' output to this terminal."""
+    import papermill as pm  # imports nbclient, IPython, ...: only when a notebook runs
 
     prof = get_profile(profile)
     base = Path(reports_dir) if reports_dir else PROJECT_ROOT / "reports"
@@ -34,7 +70,9 @@ def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_
     if reports_dir:
         params["reports_dir"] = str(base)
     try:
-        pm.execute_notebook(str(path), str(tmp), parameters=params, kernel_name="python3", cwd=str(path.parent), progress_bar=False)
+        shown = {"progress_bar": {"desc": path.stem}, "stdout_file": sys.stdout, "stderr_file": sys.stderr} if progress else {"progress_bar": False}
+        with _kernel_warning_filters():
+            pm.execute_notebook(str(path), str(tmp), parameters=params, kernel_name="python3", cwd=str(path.parent), kernel_manager_class=IPCKernelManager, **shown)
     except BaseException:
         if tmp.exists():
             os.replace(tmp, out_dir / f"{path.stem}.failed.ipynb")
@@ -45,9 +83,11 @@ def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_
 
 def parse_parameters(items: list[str]) -> dict:
     """``NAME=VALUE`` strings as notebook parameters; a value that reads as a Python literal
-    (``10``, ``0.5``, ``None``, ``[0, 1]``) is that literal, anything else a string."""
-    import ast
+    (``10``, ``0.5``, ``None``, ``[0, 1]``) is that literal, anything else a string.
 
+    >>> parse_parameters(["episodes=10", "method=no_ucb", "levels=[0.5, 1.0]"])
+    {'episodes': 10, 'method': 'no_ucb', 'levels': [0.5, 1.0]}
+    """
     out = {}
     for item in items:
         name, sep, value = item.partition("=")
@@ -62,31 +102,36 @@ def parse_parameters(items: list[str]) -> dict:
 
 def notebook_parameters(path: Path) -> list[str]:
     """Names in a notebook's ``parameters`` cell."""
-    import papermill as pm
+    import papermill as pm  # see run_notebook
 
     return list(pm.inspect_notebook(str(path)))
 
 
-def reproduce(profile: str, notebooks: list[str] | None = None, reports_dir: Path | None = None, parameters: dict | None = None) -> list[Path]:
-    """Run every notebook (or the named ones) at ``profile``, each with ``parameters`` (every
-    name must be in each chosen notebook's parameters cell); returns the executed copies."""
+def choose_notebooks(notebooks: list[str] | None = None) -> list[Path]:
+    """The named notebooks (stem or file name), or all of them; unknown names raise ValueError."""
     available = list_notebooks()
-    if notebooks:
-        by_name = {p.stem: p for p in available} | {p.name: p for p in available}
-        unknown = [n for n in notebooks if n not in by_name]
-        if unknown:
-            raise ValueError(f"unknown notebooks {unknown}; valid: {[p.stem for p in available]}")
-        chosen = [by_name[n] for n in notebooks]
-    else:
-        chosen = available
+    if not notebooks:
+        return available
+    by_name = {p.stem: p for p in available} | {p.name: p for p in available}
+    unknown = [n for n in notebooks if n not in by_name]
+    if unknown:
+        raise ValueError(f"unknown notebooks {unknown}; valid: {[p.stem for p in available]}")
+    return [by_name[n] for n in notebooks]
+
+
+def reproduce(profile: str, notebooks: list[str] | None = None, reports_dir: Path | None = None, parameters: dict | None = None, progress: bool = True) -> list[Path]:
+    """Run every notebook (or the named ones) at ``profile``, each with ``parameters`` (every
+    name must be in each chosen notebook's parameters cell); returns the executed copies.
+    ``progress``: a line per notebook, then its cells and their output on this terminal."""
+    chosen = choose_notebooks(notebooks)
     for nb in chosen if parameters else []:
         names = notebook_parameters(nb)
         unknown = sorted(set(parameters) - set(names))
         if unknown:
             raise ValueError(f"{nb.stem} has no parameters {unknown}; valid: {names}")
-    from tqdm.auto import tqdm
-
     done = []
-    for nb in tqdm(chosen, desc=f"notebooks ({profile})", unit="nb"):
-        done.append(run_notebook(nb, profile, reports_dir=reports_dir, parameters=parameters))
+    for i, nb in enumerate(chosen, 1):
+        if progress:
+            print(f"[{i}/{len(chosen)}] {nb.stem} (profile {profile})", file=sys.stderr, flush=True)
+        done.append(run_notebook(nb, profile, reports_dir=reports_dir, parameters=parameters, progress=progress))
     return done

@@ -23,18 +23,22 @@ def demo_config(profile: str | Profile):
 
 def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
     """The profile's dataset folder, generated (inside an MLflow ``demos`` run) when missing."""
-    from robustvla.data import data_dir
     from robustvla.data.cli_demos import run_demos
     from robustvla.data.demos import verify_dataset
 
     prof = get_profile(profile)
-    cfg = demo_config(prof)
-    root = Path(root) if root is not None else data_dir() / "demos"
-    path = root / cfg.name
+    path = demos_path(prof, root)
     if path.exists():
         verify_dataset(path)
         return path
-    return run_demos(cfg, root, profile=prof.name)
+    return run_demos(demo_config(prof), path.parent, profile=prof.name)
+
+
+def demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """Where the profile's dataset is (or will be): ``<root or data_dir()/demos>/<config name>``."""
+    from robustvla.data import data_dir
+
+    return (Path(root) if root is not None else data_dir() / "demos") / demo_config(profile).name
 
 
 def train_args(profile: str | Profile, dataset: str | Path, method: str = "baseline", steps: int | None = None, seed: int = 0, **changes):
@@ -67,5 +71,10 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True)
 
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress)
-    args = train_args(prof, demos(prof), method=method, steps=prof.finetune_steps, init_from=base, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))
-    return f"mlflow:{train(args, progress=progress).run_id}"
+    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base), progress=progress).run_id}"
+
+
+def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str):
+    """The training arguments of a fine-tune of ``init_from`` (see :func:`finetuned_policy`)."""
+    prof = get_profile(profile)
+    return train_args(prof, dataset, method=method, steps=prof.finetune_steps, init_from=init_from, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))

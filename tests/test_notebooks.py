@@ -5,9 +5,11 @@ from __future__ import annotations
 import json
 
 import mlflow
+import pandas as pd
 import pytest
 
 from robustvla.notebooks import list_notebooks, run_notebook
+from robustvla.profiles import get_profile
 from robustvla.track.rerun_rec import verify_rrd
 
 pytestmark = pytest.mark.slow
@@ -23,21 +25,74 @@ def test_notebooks_exist_with_parameters_cell():
         assert json.loads(nb.read_text())["metadata"]["kernelspec"]["name"] == "python3"
 
 
+def _table_rows(markdown: str) -> list[str]:
+    """The data rows of the markdown tables in ``markdown`` (header and separator left out)."""
+    lines = [ln for ln in markdown.splitlines() if ln.startswith("|")]
+    return [ln for ln in lines if not set(ln) <= set("|-") and not ln.startswith(("| perturbation |", "| # |", "| policy |"))]
+
+
+def _check_quickstart(out, prof):
+    rrds = list(out.glob("quickstart_*.rrd"))
+    assert rrds
+    verify_rrd(rrds[0])
+    assert (out / "quickstart_frames.png").stat().st_size > 1000
+    runs = mlflow.search_runs(experiment_names=["robustvla/smoke/quickstart"], output_format="list")
+    assert runs and runs[0].info.status == "FINISHED"
+    assert runs[0].data.params["profile"] == "smoke" and "length" in runs[0].data.metrics
+    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(runs[0].info.run_id, "rerun")]
+    assert arts and arts[0].endswith(".rrd")
+
+
+def _check_perturbations(out, prof):
+    for name in ("perturbations_images.png", "perturbations_actions.png", "fig2_perturbations_overview.png"):
+        assert (out / name).stat().st_size > 1000, name
+    rows = _table_rows((out / "perturbations_instructions.md").read_text())
+    assert len(rows) == len(prof.tasks) * 4  # each task's instruction and its 3 instruction perturbations
+
+
+def _check_noise_sweep(out, prof):
+    df = pd.read_csv(out / "fig3a_noise_sweep.csv")
+    per_policy = len(prof.tasks) * (1 + len(prof.sweep_perturbations) * len(prof.levels))  # clean + each perturbation at each level
+    assert len(df) == 2 * per_policy and set(df.policy) >= {"expert"} and df.policy.nunique() == 2
+    assert (df.episodes_done == prof.sweep_episodes).all()
+    assert (out / "fig3a_noise_sweep.png").stat().st_size > 1000
+
+
+def _check_training_dynamics(out, prof):
+    for method in ("robustvla", "no_ucb"):
+        h = pd.read_csv(out / f"training_dynamics_{method}.csv", index_col=0)
+        assert h.index.max() == prof.train_steps and {"clean", "out", "in"} <= set(h.columns), method
+    assert (out / "fig12_training_dynamics.png").stat().st_size > 1000
+
+
+def _check_table1(out, prof):
+    from robustvla.eval.table1 import Table1Run, write_table1_report
+
+    report = (out / "table1.md").read_text()
+    rows = _table_rows(report.split("## The table")[1])
+    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |") and rows[-1].startswith("| **all 17 perturbations** |")
+    eps = pd.read_csv(out / "table1_episodes.csv")
+    assert len(eps) == 18 * len(prof.tasks) * 2 * prof.table1_episodes
+    assert (out / "table1.png").stat().st_size > 1000
+    write_table1_report(Table1Run.load(out, "table1"), out)  # what reproduce --from-committed does
+    assert (out / "table1.md").read_text() == report
+
+
+CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1}
+
+
+def test_every_notebook_has_its_output_check():
+    assert sorted(CHECKS) == [nb.stem for nb in NOTEBOOKS]
+
+
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs_at_smoke(notebook, test_out, mlflow_store):
+def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, mlflow_store):
+    """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"
     executed = run_notebook(notebook, "smoke", reports_dir=reports, out_dir=test_out / "executed")
     assert executed.exists()
-    if notebook.stem == "00_quickstart":
-        rrds = list((reports / "smoke").glob("quickstart_*.rrd"))
-        assert rrds
-        verify_rrd(rrds[0])
-        assert (reports / "smoke" / "quickstart_frames.png").stat().st_size > 1000
-        runs = mlflow.search_runs(experiment_names=["robustvla/smoke/quickstart"], output_format="list")
-        assert runs and runs[0].info.status == "FINISHED"
-        assert runs[0].data.params["profile"] == "smoke" and "length" in runs[0].data.metrics
-        arts = [a.path for a in mlflow.MlflowClient().list_artifacts(runs[0].info.run_id, "rerun")]
-        assert arts and arts[0].endswith(".rrd")
+    CHECKS[notebook.stem](reports / "smoke", get_profile("smoke"))
 
 
 def test_failed_notebook_keeps_the_previous_good_copy(tmp_path):

@@ -7,8 +7,11 @@ import sys
 
 import pytest
 
-from robustvla.cli import main
+from robustvla import pipeline
+from robustvla.cli import main, parse_command
+from robustvla.eval.specs import EnvSettings
 from robustvla.profiles import PROFILES, get_profile
+from robustvla.robust.trainer import TrainArgs
 
 
 def test_profiles_exist_and_scale():
@@ -42,17 +45,115 @@ def test_cli_errors_are_clear(capsys):
     assert "valid suites" in capsys.readouterr().err
     assert main(["reproduce", "--profile", "smoke", "--notebooks", "99_nope"]) == 2
     assert "valid:" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["reproduce", "--profile", "huge"])
+    assert main(["reproduce", "--profile", "huge"]) == 2
+    assert "unknown profile 'huge'; valid profiles: smoke, cpu, paper" in capsys.readouterr().err
     assert main(["reproduce", "--profile", "smoke", "--notebooks", "04_table1", "-p", "methd=dr"]) == 2
     err = capsys.readouterr().err
     assert "04_table1 has no parameters ['methd']" in err and "'method'" in err
     assert main(["reproduce", "--profile", "smoke", "-p", "method"]) == 2
     assert "not NAME=VALUE" in capsys.readouterr().err
+    assert main(["eval", "--episodes", "many"]) == 2
+    assert "`episodes`: Couldn't parse 'many' into an int" in capsys.readouterr().err
+    assert main(["demos", "--resolution", "8"]) == 2
+    assert "resolution must be between 32 and 512 pixels, got 8" in capsys.readouterr().err
+    assert main(["train", "--dataset", "d", "--normalization", "MINMAX"]) == 2
+    assert "valid: MEAN_STD, QUANTILES" in capsys.readouterr().err
+    assert main(["train"]) == 2
+    assert "`dataset`" in capsys.readouterr().err
+    assert main(["nope"]) == 2
+    assert "valid: envs, quickstart" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # argparse's own message for a flag no config has
+        main(["eval", "--bogus", "1"])
+
+
+def test_flags_defaults_and_help_come_from_the_configs():
+    from robustvla.cli.flags import build_parser
+    from robustvla.data.demos import DemoConfig
+
+    demos = parse_command("demos", [])
+    assert demos.demo_config() == pipeline.demo_config("cpu") and demos.object_shift == DemoConfig().object_shift
+    assert parse_command("demos", ["--object-shift", "0.03"]).object_shift == 0.03
+    help_text = build_parser(type(demos), "robustvla demos").format_help()
+    assert "max xy displacement (m) of each movable object at the start (default: 0.02)" in " ".join(help_text.split())
+    train = parse_command("train", ["--dataset", "d"])
+    assert train.train_args() == TrainArgs(dataset="d")  # the cpu profile's sizes are TrainArgs' defaults
+
+
+@pytest.mark.parametrize("name", ["smoke", "cpu", "paper"])
+def test_profile_sets_every_default_it_covers(name):
+    prof = get_profile(name)
+    ev = parse_command("eval", ["--profile", name])
+    assert ev.env == EnvSettings(resolution=prof.resolution, lite=prof.lite_render, fast_visuals=prof.fast_visuals, n_action_steps=prof.n_action_steps, max_steps=prof.eval_max_steps)
+    assert (ev.tasks, ev.episodes, ev.workers, ev.profile) == (list(prof.tasks), prof.episodes_per_cell, prof.workers, name)
+    tr = parse_command("train", ["--profile", name, "--dataset", "d"])
+    assert (tr.size, tr.steps, tr.batch_size, tr.chunk_size, tr.n_action_steps, tr.profile) == (prof.policy_size, prof.train_steps, prof.batch_size, prof.chunk_size, prof.n_action_steps, name)
+    assert parse_command("demos", ["--profile", name]).demo_config() == pipeline.demo_config(prof)
+    assert parse_command("eval", ["--profile", name, "--resolution", "96"]).env.resolution == 96  # a flag beats the profile
+
+
+def test_documented_spellings_still_parse():
+    ev = parse_command("eval", ["--policy", "mlflow:abc", "expert", "--tasks", "0-2,5", "--perturbation", "action/gaussian@0.5", "mixed",
+                                "--seed", "3", "--n-action-steps", "2", "--max-steps", "none", "--record", "0", "--results-dir", "/tmp/r"])
+    assert (ev.policies, ev.tasks, ev.perturbations, ev.base_seed, ev.record_episodes) == (["mlflow:abc", "expert"], [0, 1, 2, 5], ["action/gaussian@0.5", "mixed"], 3, 0)
+    assert (ev.env.n_action_steps, ev.env.max_steps, str(ev.results_dir)) == (2, None, "/tmp/r")
+    tr = parse_command("train", ["--profile", "smoke", "--dataset", "d", "--batch-size", "8", "--checkpoint_every=3", "--no-progress", "--no-resume", "--force", "--init-from", "mlflow:x"])
+    assert (tr.batch_size, tr.checkpoint_every, tr.progress, tr.resume, tr.force, tr.init_from) == (8, 3, False, False, True, "mlflow:x")
+    assert parse_command("demos", ["--full-visuals", "--tasks", "[0, 3]"]).demo_config().fast_visuals is False
+    assert parse_command("demos", ["--tasks", "[0, 3]"]).tasks == (0, 3)
+    rep = parse_command("reproduce", ["--notebooks", "04_table1", "-p", "method=dr", "-p", "episodes=5", "--plan"])
+    assert (rep.notebooks, rep.param, rep.plan) == (["04_table1"], ["method=dr", "episodes=5"], True)
+    assert str(parse_command("sweep", ["grid.yaml", "--profile", "smoke"]).config) == "grid.yaml"
+
+
+@pytest.mark.slow
+def test_eval_at_the_smoke_profile_takes_its_resolution_and_action_steps(tmp_path, mlflow_store, capsys):
+    import json
+
+    assert main(["eval", "--profile", "smoke", "--policy", "random", "--episodes", "1", "--results-dir", str(tmp_path)]) == 0
+    (cell,) = [json.loads(f.read_text()) for f in tmp_path.glob("*/cell.json")]
+    prof = get_profile("smoke")
+    assert cell["env"]["resolution"] == prof.resolution == 64 and cell["env"]["n_action_steps"] == prof.n_action_steps
+    assert cell["env"]["max_steps"] == prof.eval_max_steps and cell["episodes"] == 1
+    assert "random" in capsys.readouterr().out
+
+
+def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlflow_store, monkeypatch, capsys):
+    import mlflow
+
+    monkeypatch.setenv("ROBUSTVLA_DATA", str(tmp_path / "data"))
+    monkeypatch.setenv("ROBUSTVLA_RESULTS", str(tmp_path / "results"))
+    assert main(["reproduce", "--profile", "smoke", "--plan"]) == 0
+    out = capsys.readouterr().out
+    for nb in ("00_quickstart", "01_perturbations", "02_noise_sweep", "03_training_dynamics", "04_table1"):
+        assert f"\n{nb}: about " in out
+    assert "demos libero_spatial_t0_2ep_64px_fast_s0: missing; to do: 2 demo episodes" in out
+    assert "train baseline (baseline, 20 steps): missing; to do: 20 training steps" in out
+    assert "Table 1 cells: 0/36 cells complete, 0/36 episodes (2 policies not trained yet); to do: 36 evaluation episodes" in out
+    assert "total: 2 demo episodes, 68 training steps and 46 evaluation episodes to compute" in out
+    assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
+    assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
+
+
+def test_reproduce_from_committed_rebuilds_what_has_data_and_skips_the_rest(tmp_path, capsys):
+    import pandas as pd
+
+    from robustvla.eval.table1 import Table1Run
+
+    rows = [{"policy": pol, "suite": "libero_spatial", "task": 0, "perturbation": p, "index": 0, "seed": 1, "init_state": 0, "success": ok, "length": 9,
+             "failure_reason": None, "error": None, "outcome": "success" if ok else "failure"} for pol, p, ok in (("A", "clean", True), ("B", "clean", True), ("A", "action/gaussian", False), ("B", "action/gaussian", True))]
+    training = pd.DataFrame([{"policy": "pi0 baseline", "run": "r", "start": "scratch", "method": "baseline", "steps": 20, "lr": 3e-4, "warmup": 2, "min_lr": 3e-5, "minutes": 0.1, "steps_per_s": 6.0, "losses": "clean 0.5", "pulls": ""}])
+    (tmp_path / "smoke").mkdir()
+    Table1Run(profile="smoke", method="robustvla", baseline="mlflow:b", control="A", robust="B", suite="libero_spatial", tasks=[0], episodes=1, episodes_parameter=None,
+              finetune_steps=4, finetune_lr=1e-4, machine="m", episode_rows=pd.DataFrame(rows), training=training).save(tmp_path / "smoke")
+    assert main(["reproduce", "--profile", "smoke", "--reports-dir", str(tmp_path), "--from-committed"]) == 0
+    out = capsys.readouterr().out
+    assert "00_quickstart: skipped" in out and "01_perturbations: skipped" in out and "02_noise_sweep: skipped (no committed data yet" in out
+    assert "04_table1: rebuilt table1.md, table1.png" in out
+    assert "| action/gaussian | 1 | 0% [" in (tmp_path / "smoke" / "table1.md").read_text()
+    assert (tmp_path / "smoke" / "table1.png").stat().st_size > 1000
 
 
 def test_notebook_parameters_parse_as_literals_or_strings():
     from robustvla.notebooks import parse_parameters
 
-    assert parse_parameters(["episodes=10", "method=no_ucb", "levels=[0.5, 1.0]", "workers=None", "name=a=b"]) == {
-        "episodes": 10, "method": "no_ucb", "levels": [0.5, 1.0], "workers": None, "name": "a=b"}
+    assert parse_parameters(["workers=None", "name=a=b", "tasks=0-3"]) == {"workers": None, "name": "a=b", "tasks": "0-3"}

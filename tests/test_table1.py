@@ -88,3 +88,28 @@ def test_training_summary_reads_the_runs(mlflow_store):
     assert s.loc["rvla", "pulls"] == "shift 15 (75%), gaussian 5 (25%)" and s.loc["pi0", "pulls"] == ""
     md = training_markdown(s.reset_index())
     assert "| rvla | `" in md and "Input-perturbation arms drawn by rvla over its 20 steps (by the UCB balancer): shift 15 (75%)" in md
+
+
+def test_table1_report_is_rebuilt_from_its_saved_run_alone(tmp_path):
+    """A report written from a sweep's episodes and one rebuilt from the saved CSV/JSON files
+    (what ``reproduce --from-committed`` does) are the same text, and the figure is redrawn."""
+    import pandas as pd
+
+    from robustvla.eval.sweep import episode_table
+    from robustvla.eval.table1 import Table1Run, write_table1_report
+
+    outs = {"A": {("clean", 0): [1, 1, 0], ("action/gaussian", 0): [0, 0, 1]}, "B": {("clean", 0): [1, 1, 1], ("action/gaussian", 0): [1, 0, 1]}}
+    cells = [_store(tmp_path / "results", pol, p, t, o) for pol, by in outs.items() for (p, t), o in by.items()]
+    training = pd.DataFrame([{"policy": "pi0 baseline", "run": "r0", "start": "scratch", "method": "baseline", "steps": 100, "lr": 3e-4, "warmup": 10, "min_lr": 3e-5,
+                              "minutes": 1.5, "steps_per_s": 6.0, "losses": "clean 0.500", "pulls": ""}])
+    run = Table1Run(profile="smoke", method="dr", baseline="mlflow:base", control="A", robust="B", suite="libero_spatial", tasks=[0], episodes=3,
+                    episodes_parameter=3, finetune_steps=4, finetune_lr=1e-4, machine="a test machine", episode_rows=episode_table(tmp_path / "results", cells), training=training)
+    first, second = tmp_path / "first", tmp_path / "second"
+    first.mkdir(), second.mkdir()
+    written = write_table1_report(run, first).read_text()
+    saved = run.save(second)
+    assert [p.name for p in saved] == ["table1_dr_episodes.csv", "table1_dr_training.csv", "table1_dr_run.json"]
+    rebuilt = write_table1_report(Table1Run.load(second, "table1_dr"), second)
+    assert rebuilt.read_text() == written and (second / "table1_dr.png").stat().st_size > 1000
+    assert "# Table 1 (profile `smoke`, ablation dr)" in written and "-p method=dr -p episodes=3" in written
+    assert "| action/gaussian | 3 | 33% [" in written and "Input-perturbation arms" not in written  # the empty pulls stay empty

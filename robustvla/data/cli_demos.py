@@ -11,26 +11,6 @@ from robustvla.track import experiment_name, start_run
 from robustvla.track.versions import package_versions
 
 
-def parse_tasks(text: str) -> tuple[int, ...]:
-    """``"0,1,2"`` or ``"0-3"`` or a mix (``"0-2,5"``) to a tuple of task ids."""
-    out: list[int] = []
-    for part in str(text).split(","):
-        part = part.strip()
-        if not part:
-            continue
-        try:
-            if "-" in part:
-                a, b = part.split("-", 1)
-                out.extend(range(int(a), int(b) + 1))
-            else:
-                out.append(int(part))
-        except ValueError:
-            raise ValueError(f"cannot read task ids from {text!r}; write e.g. 0,1,2 or 0-3") from None
-    if not out:
-        raise ValueError(f"no task ids in {text!r}")
-    return tuple(dict.fromkeys(out))
-
-
 def run_demos(cfg: DemoConfig, root: Path | None, profile: str = "cpu", progress: bool = True) -> Path:
     """Generate (or resume / reuse) the dataset inside an MLflow run of ``robustvla/<profile>/demos``."""
     params = {**cfg.to_dict(), "profile": profile, **package_versions()}

@@ -30,18 +30,32 @@ from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 
 @dataclass
 class SweepConfig:
-    policies: list[str]
-    suite: str = "libero_spatial"
-    tasks: list[int] = field(default_factory=lambda: [0])
-    perturbations: list[str] = field(default_factory=lambda: ["clean"])
-    levels: list[float] | None = None
-    episodes: int = 50
-    base_seed: int = 0
-    env: dict = field(default_factory=dict)
-    workers: int = 1
-    executor: str = "process"
-    record_episodes: int = 2
-    profile: str = "cpu"
+    """A grid of evaluation cells: every policy on every (task, perturbation) for the same paired episodes."""
+
+    policies: list[str]  # expert, random, a checkpoint folder, or mlflow:<run id>
+    suite: str = "libero_spatial"  # LIBERO suite (robustvla envs lists them)
+    tasks: list[int] = field(default_factory=lambda: [0])  # task ids of the suite, e.g. 0 1 2 3 or 0-3
+    perturbations: list[str] = field(default_factory=lambda: ["clean"])  # clean, a registry name (name@level, name:k=v), a+b, mixed, all
+    levels: list[float] | None = None  # every named perturbation at each of these unified levels
+    episodes: int = 50  # paired episodes per cell
+    base_seed: int = 0  # seed of the paired episodes (init states and perturbation draws)
+    env: EnvSettings = field(default_factory=EnvSettings)  # how the env is built and run (part of every cell)
+    workers: int = 1  # evaluation worker processes
+    executor: str = "process"  # process or ray
+    record_episodes: int = 2  # Rerun recordings per cell
+    profile: str = "cpu"  # names the results folder and the MLflow experiment
+
+    def __post_init__(self):
+        if not self.policies:
+            raise ValueError("a sweep config needs at least one entry in 'policies'")
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
+        if isinstance(self.env, dict):
+            env_valid = {f.name for f in dataclasses.fields(EnvSettings)}
+            bad = sorted(set(self.env) - env_valid)
+            if bad:
+                raise ValueError(f"unknown env settings {bad}; valid: {sorted(env_valid)}")
+            self.env = EnvSettings(**self.env)
 
     @classmethod
     def from_dict(cls, d: dict) -> "SweepConfig":
@@ -49,20 +63,61 @@ class SweepConfig:
         unknown = sorted(set(d) - valid)
         if unknown:
             raise ValueError(f"unknown sweep config keys {unknown}; valid keys: {sorted(valid)}")
-        if "policies" not in d or not d["policies"]:
+        if "policies" not in d:
             raise ValueError("a sweep config needs at least one entry in 'policies'")
-        cfg = cls(**d)
-        if cfg.executor not in EXECUTORS:
-            raise ValueError(f"unknown executor {cfg.executor!r}; valid: {', '.join(EXECUTORS)}")
-        env_valid = {f.name for f in dataclasses.fields(EnvSettings)}
-        bad = sorted(set(cfg.env) - env_valid)
-        if bad:
-            raise ValueError(f"unknown env settings {bad}; valid: {sorted(env_valid)}")
-        return cfg
+        return cls(**d)
 
 
-def load_sweep_config(path: str | Path) -> SweepConfig:
-    """Read a sweep config from ``.yaml``/``.yml`` or ``.toml``."""
+def profile_env(profile) -> dict:
+    """The env settings a profile evaluates with (resolution, visuals, action steps, episode limit)."""
+    from robustvla.profiles import get_profile
+
+    prof = get_profile(profile)
+    return {"resolution": prof.resolution, "lite": prof.lite_render, "fast_visuals": prof.fast_visuals, "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps}
+
+
+def profile_sweep_defaults(profile) -> dict:
+    """The sweep keys a profile sets: suite, tasks, episodes per cell, env settings, workers.
+
+    >>> profile_sweep_defaults("smoke")["env"]["resolution"], profile_sweep_defaults("smoke")["episodes"]
+    (64, 1)
+    """
+    from robustvla.profiles import get_profile
+
+    prof = get_profile(profile)
+    return {"suite": prof.suite, "tasks": list(prof.tasks), "episodes": prof.episodes_per_cell, "env": profile_env(prof), "workers": prof.workers, "profile": prof.name}
+
+
+def noise_sweep_config(profile, policy: str, include_expert: bool = True, perturbations=None, levels=None, episodes: int | None = None, workers: int | None = None) -> SweepConfig:
+    """Fig. 3a's sweep: ``policy`` (and the scripted expert as a reference) on clean and each
+    perturbation at each noise level, on the profile's tasks; ``None`` takes the profile's
+    ``sweep_perturbations``, ``levels``, ``sweep_episodes`` and ``workers``."""
+    from robustvla.profiles import get_profile
+
+    prof = get_profile(profile)
+    return SweepConfig.from_dict({
+        **profile_sweep_defaults(prof),
+        "policies": [policy] + (["expert"] if include_expert else []),
+        "perturbations": ["clean", *(perturbations or prof.sweep_perturbations)],
+        "levels": list(levels or prof.levels),
+        "episodes": episodes or prof.sweep_episodes,
+        "workers": workers or prof.workers,
+        "record_episodes": 1,
+    })
+
+
+def load_sweep_config(path: str | Path, profile: str | None = None) -> SweepConfig:
+    """Read a sweep config from ``.yaml``/``.yml`` or ``.toml``. With ``profile``, the profile
+    names the sweep and fills the keys the file does not set (:func:`profile_sweep_defaults`)."""
+    data = read_sweep_file(path)
+    if profile is not None:
+        base = profile_sweep_defaults(profile)
+        data = {**base, **data, "env": {**base["env"], **(data.get("env") or {})}, "profile": base["profile"]}
+    return SweepConfig.from_dict(data)
+
+
+def read_sweep_file(path: str | Path) -> dict:
+    """The mapping in a ``.yaml``/``.yml`` or ``.toml`` sweep file."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"sweep config {path} does not exist")
@@ -79,7 +134,7 @@ def load_sweep_config(path: str | Path) -> SweepConfig:
         raise ValueError(f"sweep config must be .yaml, .yml or .toml, got {path.name}")
     if not isinstance(data, dict):
         raise ValueError(f"sweep config {path} must be a mapping of keys to values")
-    return SweepConfig.from_dict(data)
+    return data
 
 
 def expand_perturbations(perturbations: list[str], levels: list[float] | None) -> list[str]:
@@ -101,7 +156,7 @@ def expand_perturbations(perturbations: list[str], levels: list[float] | None) -
 
 def build_cells(cfg: SweepConfig) -> list[Cell]:
     """Every cell of the grid; raises ``ValueError`` for any bad entry before anything runs."""
-    env = EnvSettings(**cfg.env)
+    env = cfg.env
     perts = expand_perturbations(cfg.perturbations, cfg.levels)
     for p in perts:
         PerturbationSpec(p)
@@ -166,7 +221,7 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "load_sweep_config", "modality_summary", "results_table", "run_sweep"]
+__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "load_sweep_config", "modality_summary", "noise_sweep_config", "profile_env", "profile_sweep_defaults", "results_table", "run_sweep"]
 
 
 def modality_summary(df: pd.DataFrame) -> pd.DataFrame:

@@ -10,14 +10,18 @@ left out of the averages, as in the paper). ``table1_markdown`` writes it as a r
 
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from robustvla.eval.stats import mcnemar_exact, wilson_interval
-from robustvla.eval.sweep import SweepConfig, episode_table
+from robustvla.eval.sweep import SweepConfig, build_cells, episode_table, profile_sweep_defaults
 from robustvla.perturbations import MODALITIES
+from robustvla.plots import table1_figure
+from robustvla.profiles import get_profile
 
 
 def table1_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
@@ -27,10 +31,8 @@ def table1_config(profile, policies: list[str], episodes: int | None = None, wor
     prof = get_profile(profile)
     return SweepConfig.from_dict(
         {
-            "policies": list(policies), "suite": prof.suite, "tasks": list(prof.tasks), "perturbations": ["all"],
-            "episodes": episodes or prof.table1_episodes,
-            "env": {"resolution": prof.resolution, "lite": prof.lite_render, "fast_visuals": prof.fast_visuals, "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps},
-            "workers": workers or prof.workers, "record_episodes": 0, "profile": prof.name,
+            **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": ["all"],
+            "episodes": episodes or prof.table1_episodes, "workers": workers or prof.workers, "record_episodes": 0,
         }
     )
 
@@ -63,7 +65,13 @@ def _row(label: str, modality: str, pairs: pd.DataFrame, errors: pd.DataFrame, a
 
 
 def paired_table(root: Path, cells, a: str, b: str) -> pd.DataFrame:
-    """Rows: clean, each perturbation, ``average <modality>``, ``all 17 perturbations``.
+    """:func:`paired_table_from_episodes` of the cells' stored episodes."""
+    return paired_table_from_episodes(episode_table(root, cells), a, b)
+
+
+def paired_table_from_episodes(eps: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+    """Rows: clean, each perturbation, ``average <modality>``, ``all 17 perturbations``, from
+    one row per episode (:func:`robustvla.eval.sweep.episode_table`) of policies ``a`` and ``b``.
 
     Rates pool the paired episodes over tasks (equal episodes per task, so this is the task
     average); an average row pools every episode of its perturbations, and its McNemar test is
@@ -71,7 +79,6 @@ def paired_table(root: Path, cells, a: str, b: str) -> pd.DataFrame:
     ``b_errors``; a row with one is not ``complete``."""
     from robustvla import perturbations as P
 
-    eps = episode_table(root, cells)
     if eps.empty:
         raise ValueError("no finished episodes in these cells")
     pairs = _pair(eps, a, b)
@@ -176,4 +183,119 @@ def table1_verdict(table: pd.DataFrame, a_label: str, b_label: str, alpha: float
     return " ".join(text)
 
 
-__all__ = ["paired_table", "table1_config", "table1_markdown", "table1_verdict", "training_markdown", "training_summary"]
+TRAINING_TEXT = ("policy", "run", "start", "method", "losses", "pulls")  # the text columns of training_summary
+CONTROL_LABEL = "pi0 (clean fine-tune)"  # policy a of every Table 1 report: the matched clean fine-tune
+
+
+@dataclass
+class Table1Run:
+    """What a Table 1 report is made from. :meth:`save` writes it beside the report
+    (``<stem>_episodes.csv``, ``<stem>_training.csv``, ``<stem>_run.json``), so the report and its
+    figure can be rebuilt from those files alone, with no simulation (:meth:`load`)."""
+
+    profile: str
+    method: str  # the robust method compared with the matched clean fine-tune
+    baseline: str  # mlflow:<run id> of the clean pi0 that both fine-tunes start from
+    control: str  # policy a: the baseline fine-tuned with the clean objective
+    robust: str  # policy b: the baseline fine-tuned with `method`
+    suite: str
+    tasks: list[int]
+    episodes: int  # paired episodes per task and row
+    episodes_parameter: int | None  # the notebook's `episodes` parameter (None: the profile's), for the reproduce line
+    finetune_steps: int
+    finetune_lr: float
+    machine: str  # where the episodes were computed
+    episode_rows: pd.DataFrame = field(repr=False)  # one row per episode of both policies (sweep.episode_table)
+    training: pd.DataFrame = field(repr=False)  # training_summary of the baseline and both fine-tunes
+
+    @property
+    def stem(self) -> str:
+        """``table1``, or ``table1_<method>`` for an ablation (never overwrites the main table)."""
+        return "table1" if self.method == "robustvla" else f"table1_{self.method}"
+
+    @property
+    def labels(self) -> tuple[str, str]:
+        return CONTROL_LABEL, f"{self.method} fine-tune"
+
+    def save(self, out_dir: Path) -> list[Path]:
+        out_dir = Path(out_dir)
+        paths = [out_dir / f"{self.stem}_episodes.csv", out_dir / f"{self.stem}_training.csv", out_dir / f"{self.stem}_run.json"]
+        self.episode_rows.to_csv(paths[0], index=False)
+        self.training.to_csv(paths[1], index=False)
+        meta = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("episode_rows", "training")}
+        paths[2].write_text(json.dumps(meta, indent=1) + "\n")
+        return paths
+
+    @classmethod
+    def load(cls, out_dir: Path, stem: str = "table1") -> "Table1Run":
+        out_dir = Path(out_dir)
+        meta = json.loads((out_dir / f"{stem}_run.json").read_text())
+        training = pd.read_csv(out_dir / f"{stem}_training.csv", dtype={c: str for c in TRAINING_TEXT})
+        training[list(TRAINING_TEXT)] = training[list(TRAINING_TEXT)].fillna("")  # an empty string (no UCB pulls) is read back as NaN
+        return cls(**meta, episode_rows=pd.read_csv(out_dir / f"{stem}_episodes.csv"), training=training)
+
+
+def table1_run(profile, cfg: SweepConfig, method: str, baseline: str, trained: pd.DataFrame, root: Path, episodes_parameter: int | None = None) -> Table1Run:
+    """The :class:`Table1Run` of a finished Table 1 sweep (``cfg.policies`` = control, robust)."""
+    from robustvla.track.versions import machine_description  # robustvla.track imports mlflow and rerun
+
+    prof = get_profile(profile)
+    control, robust = cfg.policies
+    return Table1Run(
+        profile=prof.name, method=method, baseline=baseline, control=control, robust=robust, suite=cfg.suite, tasks=list(cfg.tasks),
+        episodes=cfg.episodes, episodes_parameter=episodes_parameter, finetune_steps=prof.finetune_steps, finetune_lr=prof.finetune_lr,
+        machine=machine_description(), episode_rows=episode_table(root, build_cells(cfg)), training=trained,
+    )
+
+
+def table1_report(run: Table1Run, table: pd.DataFrame) -> str:
+    """The markdown report of a Table 1 run: the verdict, what was compared and how, the
+    reproduce command, what was trained, the table and its figure."""
+    a_label, b_label = run.labels
+    ablation = "" if run.method == "robustvla" else f", ablation {run.method}"
+    params = ("" if run.method == "robustvla" else f" -p method={run.method}") + (f" -p episodes={run.episodes_parameter}" if run.episodes_parameter else "")
+    return f"""# Table 1 (profile `{run.profile}`{ablation})
+
+{table1_verdict(table, a_label, b_label)}
+
+{a_label}: `{run.control}`; {b_label}: `{run.robust}`; both fine-tuned from `{run.baseline}` for {run.finetune_steps} steps
+(lr {run.finetune_lr}). Tasks: {run.suite} {list(run.tasks)}; {run.episodes} paired episodes per task and row
+(LIBERO's stored init states 0..{run.episodes - 1}); every perturbation at its paper default (level 1.0).
+Rates pool the tasks; intervals are Wilson 95%; McNemar is exact, on the paired episodes of the row.
+Machine: {run.machine}.
+
+Reproduce: `.venv/bin/robustvla reproduce --profile {run.profile} --notebooks 04_table1{params}`
+(written by `notebooks/04_table1.ipynb`). Every episode is in `{run.stem}_episodes.csv` and the training
+runs in `{run.stem}_training.csv`: `.venv/bin/robustvla reproduce --profile {run.profile} --from-committed`
+rebuilds this report and its figure from them without simulation.
+
+## What was trained
+
+{training_markdown(run.training)}
+
+## The table
+
+{table1_markdown(table, a_label, b_label)}
+
+![Table 1]({run.stem}.png)
+"""
+
+
+def write_table1_report(run: Table1Run, out_dir: Path) -> Path:
+    """Write ``<stem>.md`` and ``<stem>.png`` from a run's episodes; returns the report's path.
+    A hand-written reading (``<stem>_discussion.md``, if present) is linked from the report."""
+    out_dir = Path(out_dir)
+    a_label, b_label = run.labels
+    table = paired_table_from_episodes(run.episode_rows, run.control, run.robust)
+    title = f"Table 1, profile {run.profile}: {run.suite} tasks {list(run.tasks)},\n{run.episodes} paired episodes per task and row"
+    table1_figure(table, a_label, b_label, title=title).savefig(out_dir / f"{run.stem}.png", dpi=120)
+    report = table1_report(run, table)
+    discussion = out_dir / f"{run.stem}_discussion.md"
+    if discussion.exists():  # a reading written by hand (it says which runs it reads)
+        report += f"\nA reading of these numbers, written by hand: [{discussion.name}]({discussion.name}).\n"
+    path = out_dir / f"{run.stem}.md"
+    path.write_text(report)
+    return path
+
+
+__all__ = ["Table1Run", "paired_table", "paired_table_from_episodes", "table1_config", "table1_markdown", "table1_report", "table1_run", "table1_verdict", "training_markdown", "training_summary", "write_table1_report"]

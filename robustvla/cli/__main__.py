@@ -1,0 +1,5 @@
+import sys
+
+from robustvla.cli import main
+
+sys.exit(main())

@@ -1,0 +1,98 @@
+"""Figures and reports the notebooks write from data they are given, and their rebuild from the
+data committed under ``reports/<profile>/`` (``robustvla reproduce --from-committed``).
+
+Committed data, per notebook:
+
+- ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell) -> ``fig3a_noise_sweep.png``;
+- ``03_training_dynamics``: ``training_dynamics_<method>.csv`` (metrics by step) ->
+  ``fig12_training_dynamics.png``;
+- ``04_table1``: ``table1[_<method>]_episodes.csv``, ``_training.csv`` and ``_run.json``
+  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1[_<method>].md`` and ``.png``.
+
+``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
+data: a rebuild skips them and says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from robustvla.eval.table1 import Table1Run, write_table1_report
+from robustvla.plots import noise_sweep_figure
+from robustvla.plots.training import training_dynamics_figure
+from robustvla.profiles import Profile, get_profile
+
+NOISE_SWEEP_CSV = "fig3a_noise_sweep.csv"
+EXPERT_LABEL = "scripted expert (privileged)"
+NEEDS_SIMULATOR = {"00_quickstart": "records a live episode", "01_perturbations": "renders live scenes"}
+
+
+def write_noise_sweep_figure(df: pd.DataFrame, out_dir: Path, profile: str | Profile) -> Path:
+    """Fig. 3a (``fig3a_noise_sweep.png``) from a sweep's results table (one row per cell)."""
+    prof = get_profile(profile)
+    labels = {p: ("pi0 (ours, CPU)" if p != "expert" else EXPERT_LABEL) for p in dict.fromkeys(df["policy"])}
+    title = f"Success vs noise level: {prof.suite} tasks {list(prof.tasks)}, {int(df['episodes'].max())} episodes per cell, profile {prof.name}"
+    path = Path(out_dir) / "fig3a_noise_sweep.png"
+    noise_sweep_figure(df, labels=labels, title=title).savefig(path, dpi=120)
+    return path
+
+
+def save_training_histories(histories: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
+    """Each method's training metrics by step as ``training_dynamics_<method>.csv``."""
+    paths = []
+    for method, h in histories.items():
+        paths.append(Path(out_dir) / f"training_dynamics_{method}.csv")
+        h.to_csv(paths[-1])
+    return paths
+
+
+def write_training_dynamics_figure(histories: dict[str, pd.DataFrame], out_dir: Path) -> Path:
+    """Fig. 12 (``fig12_training_dynamics.png``), smoothed over 1/50 of the longest run."""
+    last = max((int(h.index.max()) for h in histories.values() if len(h)), default=1)
+    path = Path(out_dir) / "fig12_training_dynamics.png"
+    training_dynamics_figure(histories, smooth=max(1, last // 50)).savefig(path, dpi=120)
+    return path
+
+
+def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
+    csv = out_dir / NOISE_SWEEP_CSV
+    return [write_noise_sweep_figure(pd.read_csv(csv), out_dir, prof)] if csv.exists() else []
+
+
+def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
+    files = sorted(out_dir.glob("training_dynamics_*.csv"))
+    histories = {f.stem.removeprefix("training_dynamics_"): pd.read_csv(f, index_col=0) for f in files}
+    return [write_training_dynamics_figure(histories, out_dir)] if histories else []
+
+
+def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:
+    stems = sorted(f.name.removesuffix("_run.json") for f in out_dir.glob("table1*_run.json"))
+    paths = []
+    for stem in stems:
+        report = write_table1_report(Table1Run.load(out_dir, stem), out_dir)
+        paths += [report, report.with_suffix(".png")]
+    return paths
+
+
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1}
+
+
+def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:
+    """Rebuild each notebook's reports and figures from its committed data, without simulation;
+    ``log`` is told what each notebook rebuilt or why it was skipped. Returns the files written."""
+    prof = get_profile(profile)
+    out_dir = prof.report_dir(reports_dir)
+    written = {}
+    for nb in notebooks:
+        if nb in NEEDS_SIMULATOR:
+            log(f"{nb}: skipped ({NEEDS_SIMULATOR[nb]}: no committed data to rebuild from)")
+            continue
+        paths = REBUILDERS[nb](out_dir, prof)
+        if paths:
+            written[nb] = paths
+            log(f"{nb}: rebuilt {', '.join(p.name for p in paths)}")
+        else:
+            log(f"{nb}: skipped (no committed data yet in {out_dir})")
+    return written

@@ -1,0 +1,167 @@
+"""What ``robustvla reproduce`` would compute at a profile, found without computing anything.
+
+Per notebook: the demonstration dataset (its folder), the training runs (MLflow runs matched on
+their training arguments), the evaluation cells (episodes already stored), and an estimate of
+what is missing in episodes, training steps and hours, from the rates measured on this
+project's machine below. Nothing is simulated or trained: the plan reads folders and the MLflow
+store (and copies a trained checkpoint's files to hash them, as evaluation keys do).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mlflow
+
+from robustvla import pipeline
+from robustvla.data.demos import MANIFEST
+from robustvla.eval.harness import load_episodes, results_dir, summarize
+from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
+from robustvla.eval.table1 import table1_config
+from robustvla.profiles import Profile, get_profile
+from robustvla.track import experiment_name, setup_mlflow
+from robustvla.track.mlflow_runs import flatten_params
+
+# Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
+EVAL_EPISODES_PER_MIN = 15.0  # Table 1 sweep, 2 workers, one pool per sweep: about 8 s per episode (reports/cpu/benchmarks.md)
+TRAIN_STEPS_PER_S = 6.0  # pi0 small at batch 64: 20,000 steps in 55.1 min (reports/cpu/baseline.md)
+ROBUST_TRAIN_STEPS_PER_S = 1.09  # a robustvla fine-tune step, 4.2x a baseline step (reports/cpu/benchmarks.md); used for every non-baseline method
+DEMO_EPISODES_PER_MIN = 4.0  # scripted demos generated, rendered and written: about 50 min for 200 episodes
+NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
+UNFINISHED = ("RUNNING", "FAILED", "KILLED")
+
+
+@dataclass
+class Item:
+    """One thing a notebook needs: what it is, what exists, and what is missing."""
+
+    what: str
+    found: str
+    demos: int = 0  # demonstration episodes still to generate
+    steps: int = 0  # training steps still to run
+    steps_per_s: float = TRAIN_STEPS_PER_S
+    episodes: int = 0  # evaluation episodes still to run
+    minutes: float = 0.0  # fixed cost (env building, rendering)
+
+    @property
+    def hours(self) -> float:
+        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + self.episodes / EVAL_EPISODES_PER_MIN + self.minutes) / 60
+
+
+@dataclass
+class NotebookPlan:
+    notebook: str
+    items: list[Item] = field(default_factory=list)
+
+
+def _demos_item(prof: Profile) -> tuple[Item, Path]:
+    path = pipeline.demos_path(prof)
+    cfg = pipeline.demo_config(prof)
+    wanted = cfg.episodes * len(cfg.tasks)
+    if (path / MANIFEST).exists():
+        return Item(f"demos {path.name}", "complete"), path
+    staged = len(list((path.parent / f"{path.name}.staging" / "trajectories").glob("*.npz")))
+    return Item(f"demos {path.name}", f"{staged}/{wanted} episodes staged" if staged else "missing", demos=wanted - min(staged, wanted)), path
+
+
+def _train_runs(prof: Profile) -> list:
+    setup_mlflow()
+    exp = mlflow.get_experiment_by_name(experiment_name("train", prof.name))
+    return mlflow.search_runs(experiment_ids=[exp.experiment_id], order_by=["attributes.start_time DESC"], output_format="list") if exp else []
+
+
+def _steps_done(run) -> int:
+    hist = mlflow.MlflowClient().get_metric_history(run.info.run_id, "train/loss")
+    return max((m.step for m in hist), default=0)
+
+
+def _train_item(label: str, args, runs: list) -> tuple[Item, str | None]:
+    """The run whose training arguments are ``args`` (finished, else the newest unfinished)."""
+    wanted = flatten_params({"train": args.identity()})
+    matching = [r for r in runs if all(r.data.params.get(k) == v for k, v in wanted.items())]
+    rate = TRAIN_STEPS_PER_S if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    what = f"train {label} ({args.method}, {args.steps:,} steps)"
+    done = [r for r in matching if r.info.status == "FINISHED"]
+    if done:
+        return Item(what, f"finished: MLflow run {done[0].info.run_id}"), f"mlflow:{done[0].info.run_id}"
+    partial = [r for r in matching if r.info.status in UNFINISHED]
+    if partial:
+        step = _steps_done(partial[0])
+        return Item(what, f"{partial[0].info.status.lower()} at step {step:,}: MLflow run {partial[0].info.run_id}", steps=args.steps - step, steps_per_s=rate), None
+    return Item(what, "missing", steps=args.steps, steps_per_s=rate), None
+
+
+def _cells_item(what: str, cfg: SweepConfig) -> Item:
+    """Stored episodes of a sweep's cells; a policy not trained yet (``None``) has none."""
+    per_policy = len(expand_perturbations(cfg.perturbations, cfg.levels)) * len(cfg.tasks) * cfg.episodes
+    total = per_policy * len(cfg.policies)
+    known = [p for p in cfg.policies if p is not None]
+    cells = build_cells(dataclasses.replace(cfg, policies=known)) if known else []
+    root = results_dir(cfg.profile)
+    done = [summarize(load_episodes(c, root))["episodes_done"] for c in cells]
+    complete = sum(d >= c.episodes for d, c in zip(done, cells))
+    n_untrained = len(cfg.policies) - len(known)
+    untrained = f" ({n_untrained} {'policy' if n_untrained == 1 else 'policies'} not trained yet)" if n_untrained else ""
+    n_cells = len(cells) + n_untrained * per_policy // cfg.episodes
+    return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done))
+
+
+def _sweep(build, policies: list[str | None]) -> SweepConfig:
+    """The sweep ``build(policies)`` with its untrained policies (``None``) kept as ``None``."""
+    cfg = build([p or "untrained" for p in policies])
+    return dataclasses.replace(cfg, policies=policies)
+
+
+def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
+    """What each notebook (default: all) needs at ``profile``, and what of it exists."""
+    prof = get_profile(profile)
+    demos, dataset = _demos_item(prof)
+    runs = _train_runs(prof)
+    base_item, base = _train_item("baseline", pipeline.train_args(prof, dataset), runs)
+    plans = {
+        "00_quickstart": [Item("one recorded random-action episode", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
+        "01_perturbations": [Item("the 17 perturbations on one scene", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
+        "02_noise_sweep": [demos, base_item, _cells_item("Fig. 3a cells", _sweep(lambda p: noise_sweep_config(prof, p[0]), [base, "expert"]))],
+        "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
+    }
+    tuned = [_train_item(f"{m} fine-tune", pipeline.finetune_args(prof, dataset, m, base), runs) if base else (Item(f"train {m} fine-tune ({m}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=TRAIN_STEPS_PER_S if m == "baseline" else ROBUST_TRAIN_STEPS_PER_S), None) for m in ("baseline", "robustvla")]
+    table1 = _cells_item("Table 1 cells", _sweep(lambda p: table1_config(prof, p), [tuned[0][1], tuned[1][1]]))
+    plans["04_table1"] = [demos, base_item, tuned[0][0], tuned[1][0], table1]
+    chosen = notebooks or list(plans)
+    return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
+
+
+def _duration(hours: float) -> str:
+    return f"about {hours:.1f} h" if hours >= 1 else f"about {max(1, round(60 * hours))} min"
+
+
+def _todo(it: Item) -> str:
+    parts = [f"{it.demos:,} demo episodes" if it.demos else "", f"{it.steps:,} training steps" if it.steps else "", f"{it.episodes:,} evaluation episodes" if it.episodes else ""]
+    todo = ", ".join(p for p in parts if p)
+    if todo:
+        return f"to do: {todo}, {_duration(it.hours)}"
+    return f"to do: {_duration(it.hours)}" if it.minutes else "nothing to do"
+
+
+def format_plan(plans: list[NotebookPlan], profile: str) -> str:
+    """The plan as text: per notebook what exists and what is missing, then the total (items
+    shared by notebooks, such as the demos and the baseline, counted once)."""
+    lines = [f"robustvla reproduce --profile {profile}: what exists, what is missing (nothing was computed)"]
+    seen: dict[str, Item] = {}
+    for nb in plans:
+        new = [it for it in nb.items if it.what not in seen]
+        shared = f"; {len(nb.items) - len(new)} shared with the notebooks above" if len(new) < len(nb.items) else ""
+        lines.append(f"\n{nb.notebook}: {_duration(sum(it.hours for it in new))}{shared}")
+        for it in nb.items:
+            lines.append(f"  {it.what}: {it.found}; {_todo(it)}")
+            seen.setdefault(it.what, it)
+    items = seen.values()
+    lines.append(
+        f"\ntotal: {sum(i.demos for i in items):,} demo episodes, {sum(i.steps for i in items):,} training steps and "
+        f"{sum(i.episodes for i in items):,} evaluation episodes to compute, {_duration(sum(i.hours for i in items))} on this machine"
+        f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
+        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min)"
+    )
+    return "\n".join(lines)
