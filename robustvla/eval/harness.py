@@ -8,7 +8,10 @@ results of different policy versions are never mixed. A finished cell is an MLfl
 per cell are recorded to Rerun and attached to it.
 
 Executors: ``process`` (one env per worker process, torch threads set per worker) and ``ray``
-(Ray tasks on an existing or local Ray cluster) — the same episodes, the same results.
+(Ray tasks on an existing or local Ray cluster) — the same episodes, the same results. With
+``env.envs_per_worker`` above 1, a worker runs a cell's episodes in blocks of that many, in
+lockstep, one batched policy query for the block (:mod:`robustvla.eval.lockstep`); the setting
+is part of the cell key.
 
 Every episode ends in one of three outcomes (the record's ``outcome``):
 
@@ -191,6 +194,98 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
     return out
 
 
+def run_job(cell_params: dict, indices: tuple[int, ...], record_paths: tuple[str | None, ...]) -> list[dict]:
+    """The episodes ``indices`` of a cell: one at a time (``run_episode``), or in lockstep when
+    the cell's ``env.envs_per_worker`` is above 1 (``run_episode_block``)."""
+    if cell_params["env"].get("envs_per_worker", 1) == 1:
+        return [run_episode(cell_params, i, r) for i, r in zip(indices, record_paths, strict=True)]
+    return run_episode_block(cell_params, indices, record_paths)
+
+
+def _episode_blocks(indices: list[int], size: int) -> list[tuple[int, ...]]:
+    """``indices`` in order, in blocks of ``size`` (the last one may be shorter)."""
+    return [tuple(indices[i : i + size]) for i in range(0, len(indices), size)]
+
+
+def _slot_env(suite: str, task: int, env: EnvSettings, slot: int):
+    """The env of lockstep slot ``slot`` (slot 0 is the worker's usual env)."""
+    if slot == 0:
+        return _base_env(suite, task, env)
+    from robustvla import envs
+
+    return _cached(("env", suite, task, env, slot), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
+                                                                       physics=env.physics, msaa=env.msaa))
+
+
+def _lockstep_policy(spec: str, envs: list, batch_size: int):
+    """A learned policy batched over the episodes (:class:`~robustvla.eval.lockstep.BatchedRunner`);
+    the expert and the random policy, one per episode."""
+    from robustvla.eval.lockstep import BatchedRunner, PerEpisodePolicies
+
+    if spec in ("expert", "random"):
+        return PerEpisodePolicies([make_policy(spec, env) for env in envs])
+    return BatchedRunner(make_policy(spec, envs[0]), batch_size)
+
+
+def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths: tuple[str | None, ...]) -> list[dict]:
+    """Episodes ``indices`` of a cell (at most ``env.envs_per_worker``) in lockstep, one env
+    each, the policy queried once for all of them (:mod:`robustvla.eval.lockstep`). Each
+    episode keeps its init state, seed, perturbations and noise, and gets the record
+    ``run_episode`` writes; never raises: an exception is its episode's ``error`` outcome (a
+    failed batched query, that of every episode in it)."""
+    from robustvla.envs import PerturbedEnv
+    from robustvla.eval.lockstep import rollout_lockstep
+
+    cell = cell_from_params(cell_params)
+    if not 1 <= len(indices) <= cell.env.envs_per_worker:
+        raise ValueError(f"a block holds 1 to envs_per_worker={cell.env.envs_per_worker} episodes, got {len(indices)}")
+    spec = PerturbationSpec(cell.perturbation)
+    outs, envs, recordings, t0 = [], [], [], time.perf_counter()
+    results: list = [None] * len(indices)
+    try:
+        for slot, index in enumerate(indices):
+            init_state, seed = cell.episode(index)
+            outs.append({"index": index, "init_state": init_state, "seed": seed})
+            perts = spec.build(seed)
+            outs[-1]["perturbations"] = "+".join(p.name for p in perts) or "clean"
+            envs.append(PerturbedEnv(_slot_env(cell.suite, cell.task, cell.env, slot), perts))
+        policy = _lockstep_policy(cell.policy, envs, cell.env.envs_per_worker)
+        for env, path in zip(envs, record_paths, strict=True):
+            # render at policy queries only (never for policies blind to images), every step when recording
+            env.unwrapped.render_every = 1 if path else (cell.env.n_action_steps if policy.needs_images else 10**9)
+            if path:
+                from robustvla.track import Recording
+
+                recordings.append(Recording(path, application_id="robustvla_eval"))
+            else:
+                recordings.append(None)
+        try:
+            results = rollout_lockstep(envs, policy, [o["seed"] for o in outs], [o["init_state"] for o in outs],
+                                       max_steps=cell.env.max_steps, n_action_steps=cell.env.n_action_steps, recordings=recordings)
+        finally:
+            for rec in recordings:
+                if rec is not None:
+                    rec.close()
+    except Exception as err:  # noqa: BLE001  building the block failed: every episode of it errs
+        results = [err] * len(indices)
+    while len(outs) < len(indices):  # episodes not reached when building failed
+        init_state, seed = cell.episode(indices[len(outs)])
+        outs.append({"index": indices[len(outs)], "init_state": init_state, "seed": seed})
+    for slot, (out, res) in enumerate(zip(outs, results, strict=True)):
+        if isinstance(res, Exception):
+            key = ("env", cell.suite, cell.task, cell.env) + ((slot,) if slot else ())
+            _CACHE.pop(key, None)
+            out.update(outcome="error", success=False, length=0, failure_reason=None, error=f"{type(res).__name__}: {res}", policy_seconds=0.0,
+                       env_seconds=time.perf_counter() - t0, n_queries=0, traceback="".join(traceback.format_exception(res)))
+        else:
+            out.update(res.summary())
+            out["outcome"] = "success" if res.success else "failure"
+            out.update(getattr(envs[slot].unwrapped, "timers", {}))
+            out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
+        out.setdefault("perturbations", cell.perturbation)
+    return outs
+
+
 def preflight_policies(cells: list[Cell]) -> None:
     """Load each policy of ``cells`` once and query it once on the reset observation of its
     first cell; raises :class:`PolicyLoadError` naming the policy before any episode runs."""
@@ -231,15 +326,17 @@ def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tupl
     if workers <= 1:
         _init_worker(threads)
         for i, job in enumerate(jobs):
-            yield i, run_episode(*job)
+            for ep in run_job(*job):
+                yield i, ep
         return
     import multiprocessing as mp
 
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
-        futures = {pool.submit(run_episode, *job): i for i, job in enumerate(jobs)}
+        futures = {pool.submit(run_job, *job): i for i, job in enumerate(jobs)}
         try:
             for fut in as_completed(futures):
-                yield futures[fut], fut.result()
+                for ep in fut.result():
+                    yield futures[fut], ep
         finally:  # stopped early (Ctrl-C, a failed write): drop the episodes not started yet
             for fut in futures:
                 fut.cancel()
@@ -254,12 +351,14 @@ def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[in
     @ray.remote(num_cpus=1)
     def remote_episode(*job):
         _init_worker(threads)
-        return run_episode(*job)
+        return run_job(*job)
 
     pending = {remote_episode.remote(*job): i for i, job in enumerate(jobs)}
     while pending:
         (ref,), _ = ray.wait(list(pending), num_returns=1)
-        yield pending.pop(ref), ray.get(ref)
+        position = pending.pop(ref)
+        for ep in ray.get(ref):
+            yield position, ep
 
 
 # ------------------------------------------------------------------ cells
@@ -387,8 +486,9 @@ def run_cells(
         # errored and damaged records are not done: run again; successes and failures are kept
         todo = [i for i in range(cell.episodes) if i not in found or episode_outcome(found[i]) == "error"]
         remaining[cell.key] = len(todo)
-        jobs += [(cell.to_params(), i, str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None) for i in todo]
-        job_cells += [cell] * len(todo)
+        blocks = _episode_blocks(todo, cell.env.envs_per_worker)
+        jobs += [(cell.to_params(), b, tuple(str(folder / "recordings" / f"episode_{i:05d}.rrd") if i < record_episodes else None for i in b)) for b in blocks]
+        job_cells += [cell] * len(blocks)
     summaries: dict[str, dict] = {}
 
     def finish(cell: Cell) -> None:

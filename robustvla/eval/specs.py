@@ -129,11 +129,16 @@ class EnvSettings:
     max_steps: int | None = None  # default: the suite's LIBERO limit
     physics: str = "lean"  # control loop, "lean" or "robosuite" (the same states, bit for bit)
     msaa: bool = True  # the offscreen buffer's 4x multisampling (off: other frames, another cell)
+    # episodes a worker steps in lockstep, the policy queried once for all of them on a batch of
+    # this many rows: batched products round otherwise than batch 1, so > 1 is another cell
+    envs_per_worker: int = 1
 
     def __post_init__(self):
         from robustvla.envs.libero_env import check_physics
 
         check_physics(self.physics)
+        if self.envs_per_worker < 1:
+            raise ValueError(f"envs_per_worker must be >= 1, got {self.envs_per_worker}")
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,8 @@ class Cell:
     def to_params(self) -> dict:
         d = asdict(self)
         d["env"] = asdict(self.env)
+        if self.env.envs_per_worker == 1:  # one env per worker: the params (and key) cells had before lockstep runs
+            d["env"].pop("envs_per_worker")
         return d
 
     @property
