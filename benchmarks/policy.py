@@ -3,12 +3,19 @@
     .venv/bin/python benchmarks/policy.py                      # train step (batch 8, 32) + inference
     .venv/bin/python benchmarks/policy.py --sizes tiny small --batches 8 32 64
     .venv/bin/python benchmarks/policy.py --vision-probe       # CNN vs small ViT learnability probe
+    .venv/bin/python benchmarks/policy.py --queries            # evaluation queries/s at batch 1, 4, 8
 
 Each (size, batch) runs in a fresh subprocess (so its peak RSS is its own), one torch thread,
 random inputs at the size's resolution: a full training step (prefix + suffix forward, masked
 flow-matching loss, backward, AdamW), the median of ``--repeats`` after 3 warm-up steps; peak
 memory is the process's peak RSS minus its RSS after building the policy (activations, grads,
 optimiser state). Inference: ``predict_action_chunk`` at batch 1 (10 Euler steps, one prefix).
+
+Queries (``--queries``): the evaluation path of a lockstep worker
+(:class:`robustvla.eval.lockstep.BatchedRunner` over a saved-and-loaded ``--query-size`` policy,
+random weights, one torch thread): env observations at ``--query-resolution`` px, each
+preprocessed alone, one model call on the batch (10 Euler steps), each chunk postprocessed;
+queries/s = batch / median seconds per batched call, next to ``PolicyRunner.select_chunk``.
 
 The vision probe trains ``small`` (spatial-softmax CNN) and ``small-vit`` (SigLIP, patch 8) on a
 synthetic dataset whose actions depend on where a target square is in the image (the state
@@ -190,6 +197,49 @@ def vision_probe(seconds: float, episodes: int, length: int, batch_size: int, si
     return results
 
 
+# ----------------------------------------------------------------------------- evaluation queries
+def query_throughput(size: str, batches, resolution: int, repeats: int) -> list[dict]:
+    """Queries/s of batched evaluation queries at each batch size (and of ``select_chunk``)."""
+    import numpy as np
+
+    torch.set_num_threads(1)
+    from robustvla.eval.lockstep import BatchedRunner
+    from robustvla.policies import load_policy
+    from robustvla.policies.fake_data import make_fake_dataset
+    from robustvla.robust.data import InMemoryDemos
+    from robustvla.robust.trainer import TrainArgs, build_policy
+
+    with tempfile.TemporaryDirectory() as tmp:
+        demos = InMemoryDemos(make_fake_dataset(Path(tmp) / "fake", episodes=2, length=12, resolution=resolution), chunk_size=10, resolution=resolution)
+        torch.manual_seed(0)
+        for part in build_policy(TrainArgs(dataset="-", size=size), demos):
+            part.save_pretrained(Path(tmp) / "pretrained_model")
+        runner = load_policy(Path(tmp) / "pretrained_model")
+    rng = np.random.default_rng(0)
+    obs = [{"pixels": {c: rng.integers(0, 256, (resolution, resolution, 3), dtype=np.uint8) for c in ("image", "image2")},
+            "agent_pos": rng.normal(size=8).astype(np.float32), "task": "put the cream cheese in the bowl"} for _ in range(max(batches))]
+
+    def timed(fn) -> float:
+        for _ in range(3):
+            fn()
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times)
+
+    rows = [{"path": "select_chunk", "batch": 1, "s": timed(lambda: runner.select_chunk(obs[0]))}]
+    for b in batches:
+        batched = BatchedRunner(runner, b)
+        for slot in range(b):
+            batched.reset_episode(slot, slot)
+        rows.append({"path": "BatchedRunner", "batch": b, "s": timed(lambda: batched.select_chunks(dict(enumerate(obs[:b]))))})
+    for r in rows:
+        r["queries_per_s"] = r["batch"] / r["s"]
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", nargs="*", default=["tiny", "small"])
@@ -201,7 +251,20 @@ def main() -> None:
     ap.add_argument("--probe-episodes", type=int, default=120)
     ap.add_argument("--probe-length", type=int, default=20)
     ap.add_argument("--probe-batch", type=int, default=64)
+    ap.add_argument("--queries", action="store_true")
+    ap.add_argument("--query-size", default="small")
+    ap.add_argument("--query-batches", nargs="*", type=int, default=[1, 4, 8])
+    ap.add_argument("--query-resolution", type=int, default=128)
     args = ap.parse_args()
+    if args.queries:
+        rows = query_throughput(args.query_size, args.query_batches, args.query_resolution, args.repeats)
+        ref = rows[1]["queries_per_s"]
+        print(f"Evaluation queries, pi0 {args.query_size}, {args.query_resolution} px observations, one torch thread; median of {args.repeats}\n")
+        print(f"| path | batch | ms per call | queries/s | x batch {rows[1]['batch']} |")
+        print("|---|---:|---:|---:|---:|")
+        for r in rows:
+            print(f"| {r['path']} | {r['batch']} | {1000 * r['s']:.1f} | {r['queries_per_s']:.1f} | {r['queries_per_s'] / ref:.2f} |")
+        return
     if args.one:
         print(json.dumps(measure_one(args.one[0], int(args.one[1]), args.repeats)))
         return
