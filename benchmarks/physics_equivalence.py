@@ -16,7 +16,7 @@ gripper ramp, success flag). Then whole episodes, per suite: the expert's episod
 loops (qpos at every step, success), and the robosuite episode's actions replayed open-loop
 under the lean loop (a saved demo: qpos at every step).
 
-Run from the repository root (a few minutes per suite)::
+Run from the repository root (10-15 minutes per suite on a loaded 2-core machine)::
 
     nice -n 10 .venv/bin/python benchmarks/physics_equivalence.py \\
         [--suites libero_spatial libero_object libero_goal] [--tasks 0 1 ...] [--every 1]
@@ -76,7 +76,8 @@ def _descends(m, body: int, root: int) -> bool:
     return body == root
 
 
-def compare_task(suite: str, task: int, every: int, force_every: int, force: float, seed: int) -> list[dict]:
+def compare_task(suite: str, task: int, every: int, force_every: int, force: float, seed: int,
+                 random_steps: int) -> list[dict]:
     """Compare the loops at the states of one episode of (suite, task); one row per state."""
     import robustvla.envs as envs
     from robustvla.envs.lean_physics import LeanStepper, compare_step
@@ -99,7 +100,7 @@ def compare_task(suite: str, task: int, every: int, force_every: int, force: flo
     push = EndEffectorForce(env)
     rng = np.random.default_rng(seed + task)
     rows, compared = [], 0
-    for t in range(env.max_episode_steps):
+    for t in range(env.max_episode_steps if expert is not None else min(random_steps, env.max_episode_steps)):
         action = np.clip(np.asarray(expert.act() if expert is not None else randoms[t], dtype=np.float64), -1, 1)
         if t % every:
             rs.step(action)
@@ -119,6 +120,12 @@ def compare_task(suite: str, task: int, every: int, force_every: int, force: flo
             break
     env.close()
     return rows
+
+
+def first_expert_task(suite: str) -> int:
+    from robustvla.experts import supported_tasks
+
+    return min(t for t, why in supported_tasks(suite).items() if why is None)
 
 
 def whole_episodes(suite: str, task: int, seed: int) -> dict:
@@ -170,6 +177,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--force-every", type=int, default=4, help="every N-th compared state carries a force (0: none)")
     p.add_argument("--force", type=float, default=20.0, help="external end-effector force (N)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--random-steps", type=int, default=120, help="episode length where the expert does not script the task")
     p.add_argument("--no-episodes", action="store_true", help="skip the whole-episode checks")
     args = p.parse_args(argv)
     if args.every < 1:
@@ -181,11 +189,9 @@ def main(argv: list[str] | None = None) -> dict:
     rows = []
     for suite in args.suites:
         for task in args.tasks if args.tasks is not None else range(envs.num_tasks(suite)):
-            rows += compare_task(suite, task, args.every, args.force_every, args.force, args.seed)
+            rows += compare_task(suite, task, args.every, args.force_every, args.force, args.seed, args.random_steps)
             print(f"  {suite} task {task}: {sum(r['suite'] == suite and r['task'] == task for r in rows)} states",
                   flush=True)
-    episodes = [] if args.no_episodes else [whole_episodes(s, 0, args.seed) for s in args.suites]
-
     print(f"\ncommand: {' '.join(shlex.quote(a) for a in [sys.executable, *sys.argv])}")
     print(f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, {time.perf_counter() - t0:.0f} s")
     print(f"\n{'states':<28}{'n':>6}{'identical':>11}{'max |dqpos|':>14}{'max |dqvel|':>14}")
@@ -198,7 +204,8 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"{name:<28}{len(g):>6}{sum(r['identical'] for r in g):>11}"
                   f"{max(r['qpos'] for r in g):>14.3g}{max(r['qvel'] for r in g):>14.3g}")
     diff = sorted({k for r in rows for k in r["different"]})
-    print(f"fields that differed anywhere: {diff or 'none'}")
+    print(f"fields that differed anywhere: {diff or 'none'}", flush=True)
+    episodes = [] if args.no_episodes else [whole_episodes(s, first_expert_task(s), args.seed) for s in args.suites]
     for e in episodes:
         print(f"whole episode {e['suite']} task {e['task']}: {e['steps']} steps (lean {e['steps_lean']}), "
               f"closed loop identical {e['closed_loop_identical']} (max |dqpos| {e['closed_loop_max_dqpos']:.3g}), "
