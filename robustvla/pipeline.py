@@ -18,7 +18,7 @@ def demo_config(profile: str | Profile):
     from robustvla.data import DemoConfig
 
     prof = get_profile(profile)
-    return DemoConfig(suite=prof.suite, tasks=prof.tasks, episodes=prof.demos_per_task, resolution=prof.resolution, fast_visuals=prof.fast_visuals, lite=prof.lite_render)
+    return DemoConfig(suite=prof.suite, tasks=prof.tasks, episodes=prof.demos_per_task, **prof.env_kwargs())
 
 
 def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
@@ -62,19 +62,20 @@ def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     return f"mlflow:{result.run_id}"
 
 
-def finetuned_policy(profile: str | Profile, method: str, progress: bool = True) -> str:
+def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
     """``mlflow:<run_id>`` of the baseline fine-tuned for the profile's ``finetune_steps`` with
-    ``method`` (paper section 5.1: RobustVLA starts from the clean policy). ``method="baseline"``
-    is the matched control: the same extra steps of the clean objective, so every Table 1 row
-    compares policies that saw the same data and compute."""
+    ``method`` and training seed ``seed`` (paper section 5.1: RobustVLA starts from the clean
+    policy). ``method="baseline"`` is the matched control: the same extra steps of the clean
+    objective, so every Table 1 column starts from the same checkpoint and sees the same data,
+    optimiser settings and number of steps (Table 1's protocol)."""
     from robustvla.robust.trainer import train
 
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress)
-    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base), progress=progress).run_id}"
+    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base, seed=seed), progress=progress).run_id}"
 
 
-def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str):
+def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str, seed: int = 0):
     """The training arguments of a fine-tune of ``init_from`` (see :func:`finetuned_policy`)."""
     prof = get_profile(profile)
-    return train_args(prof, dataset, method=method, steps=prof.finetune_steps, init_from=init_from, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))
+    return train_args(prof, dataset, method=method, steps=prof.finetune_steps, seed=seed, init_from=init_from, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))

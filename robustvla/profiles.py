@@ -1,6 +1,6 @@
 """Named run sizes: ``smoke`` (CI), ``cpu`` (the default honest small reproduction), ``paper``.
 
-One parameter, ``profile``, sizes every notebook and CLI command (DESIGN.md section 2).
+One parameter, ``profile``, sizes every notebook and CLI command (docs/architecture.md, "Profiles").
 Outputs of a profile go to ``reports/<profile>/`` unless an output folder is given.
 
 Example:
@@ -49,10 +49,15 @@ class Profile:
     sweep_perturbations: tuple[str, ...] = ("action/gaussian", "observation/gaussian", "environment/external_force", "instruction/adversarial")
     sweep_episodes: int = 10  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
     workers: int = 2
-    # --- robust fine-tuning (Table 1): from the baseline, the same steps for every method ---
-    finetune_steps: int = 2_000
+    # --- robust fine-tuning (Table 1's protocol): every trained column starts from the same
+    # baseline checkpoint and trains finetune_steps at batch_size on the same demonstrations with
+    # the same optimiser settings; the control ("pi0") is the clean objective for those steps ---
+    finetune_steps: int = 5_000
     finetune_lr: float = 1e-4
-    table1_episodes: int = 10  # episodes per (task, perturbation) cell of Table 1 (grows: resumable; cpu: 18 rows x 4 tasks x 10 x 2 policies = 1,440 episodes; measured about 15 episodes/min with 2 workers on 2 cores, so about 1.6 h)
+    table1_episodes: int = 10  # paired episodes per (task, row) for the main columns (pi0, w/o UCB, w/o out, RobustVLA)
+    table1_minor_episodes: int = 5  # per (task, row) for DR, w/o in and BYOVLA
+    table1_seed_episodes: int = 5  # per (task, row) for the second training seed of pi0 and RobustVLA
+    table1_seeds: tuple[int, ...] = (0, 1)  # training seeds of pi0 and RobustVLA (the other columns: the first)
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -68,6 +73,16 @@ class Profile:
         out = base / self.name
         out.mkdir(parents=True, exist_ok=True)
         return out
+
+    def env_kwargs(self) -> dict:
+        """The env settings this profile evaluates and records with (``envs.make`` keywords)."""
+        return {"resolution": self.resolution, "lite": self.lite_render, "fast_visuals": self.fast_visuals}
+
+    def table1_columns(self) -> tuple[tuple[str, str, int], ...]:
+        """Table 1's columns in the paper's order: (label, method, paired episodes per (task, row))."""
+        main, minor = self.table1_episodes, self.table1_minor_episodes
+        return (("pi0", "baseline", main), ("DR", "dr", minor), ("BYOVLA", "byovla", minor), ("w/o in", "no_in", minor),
+                ("w/o out", "no_out", main), ("w/o UCB", "no_ucb", main), ("RobustVLA", "robustvla", main))
 
     def to_params(self) -> dict:
         """Flat dict for MLflow params."""
@@ -96,6 +111,8 @@ PROFILES: dict[str, Profile] = {
         workers=1,
         finetune_steps=4,
         table1_episodes=1,
+        table1_minor_episodes=1,
+        table1_seed_episodes=1,
     ),
     "cpu": Profile(
         name="cpu",
@@ -133,6 +150,8 @@ PROFILES: dict[str, Profile] = {
         finetune_steps=5_000,
         finetune_lr=2.5e-5,
         table1_episodes=50,
+        table1_minor_episodes=50,
+        table1_seed_episodes=50,
     ),
 }
 

@@ -41,16 +41,14 @@ def quickstart_episode(
         "seed": seed,
         "init_state": init_state,
         "steps": steps,
-        "resolution": prof.resolution,
-        "lite": prof.lite_render,
-        "fast_visuals": prof.fast_visuals,
+        **prof.env_kwargs(),
         "policy": "random",
         "action_scale": action_scale,
         "profile": prof.name,
         "robustvla": robustvla.__version__,
         **package_versions(),
     }
-    env = envs.make(suite, task=task, resolution=prof.resolution, render_every=1, lite=prof.lite_render, fast_visuals=prof.fast_visuals)
+    env = envs.make(suite, task=task, render_every=1, **prof.env_kwargs())
     rrd_path = out / f"quickstart_{suite}_task{task}_seed{seed}.rrd"
     try:
         with start_run(experiment_name("quickstart", prof.name), params, kind="quickstart", run_name=f"{suite}/{task}") as run:
