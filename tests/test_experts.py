@@ -4,7 +4,10 @@ collision-free; unsupported goals say why."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from scipy.spatial.transform import Rotation
 import pytest
 
 pytestmark = pytest.mark.slow
@@ -41,8 +44,9 @@ def _episode(env, seed: int, sigma: float = 0.0) -> tuple[bool, int]:
 
 # sha256 of the first 60 clean actions (float64 bytes) on libero_spatial task 0 from
 # reset_random(env, 3) and perturb_start(env, default_rng(3), 0.05, 0.02), no action noise;
-# recorded with the expert the cpu demonstrations were made with
-GOLDEN_PREFIX60 = "afb0bde950b0ccfae66480f4c417d159f50211b6ea8d164eaa0d7d57868f292b"
+# recorded with EXPERT_VERSION 2 (scipy's rotation vector for the orientation error; version 1's
+# hand-written conversion differed from it in the last bits only)
+GOLDEN_PREFIX60 = "839fd3b1a7ef84ca06c879f09ac0c7d6fa245ddda7bb2e9ef68ab79269eee8e0"
 
 
 def test_expert_actions_match_golden_digest(fast_env):
@@ -140,3 +144,44 @@ def test_expert_policy_in_rollout(fast_env):
     result = rollout(fast_env, policy, seed=5, n_action_steps=1)
     assert result.success, result.summary()
     assert result.n_queries == result.length
+
+
+def _axis_angle_reference(R):
+    """The hand-written conversion the expert used before (kept here as the reference)."""
+    cos = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
+    ang = math.acos(cos)
+    if ang < 1e-8:
+        return np.zeros(3)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if math.pi - ang < 1e-4:
+        w, V = np.linalg.eigh((R + R.T) / 2.0)
+        return V[:, np.argmax(w)] * ang
+    return v / (2.0 * math.sin(ang)) * ang
+
+
+def test_scipy_rotvec_matches_the_hand_written_conversion():
+    rng = np.random.default_rng(0)
+    axes = rng.normal(size=(3000, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([
+        rng.uniform(0, math.pi, 1000),  # anywhere
+        10.0 ** rng.uniform(-12, -2, 1000),  # near identity
+        math.pi - 10.0 ** rng.uniform(-12, -2, 1000),  # near a half turn
+    ])
+    worst = {"generic": 0.0, "identity": 0.0, "pi": 0.0}
+    for axis, ang in zip(axes, angles):
+        M = Rotation.from_rotvec(axis * ang).as_matrix()
+        new, old = Rotation.from_matrix(M).as_rotvec(), _axis_angle_reference(M)
+        if math.pi - ang < 1e-4:
+            # a half turn about +axis or -axis: the reference picks the eigenvector's sign
+            # arbitrarily, so it may be off by up to 2 (pi - angle); the angle agrees
+            assert abs(np.linalg.norm(new) - np.linalg.norm(old)) < 1e-7
+            rel = (Rotation.from_rotvec(new) * Rotation.from_rotvec(old).inv()).magnitude()
+            assert rel <= 2 * (math.pi - ang) + 1e-7
+            worst["pi"] = max(worst["pi"], abs(np.linalg.norm(new) - np.linalg.norm(old)))
+        else:
+            # the reference's angle comes from acos of the trace, which resolves ~1.5e-8 rad near
+            # identity (and it returns 0 below 1e-8 rad): scipy's is the exact one there
+            np.testing.assert_allclose(new, old, rtol=1e-7, atol=3e-8)
+            key = "identity" if ang < 1e-2 else "generic"
+            worst[key] = max(worst[key], float(np.abs(new - old).max()))

@@ -18,7 +18,7 @@ from robustvla.experts.perturb import DEFAULT_JOINT_NOISE, DEFAULT_OBJECT_SHIFT,
 from robustvla.experts.pick_place import Expert, Subgoal, UnsupportedTask, make_expert, supported_tasks
 from robustvla.experts.policy import ExpertPolicy
 
-EXPERT_VERSION = "1"  # bump when the expert's behaviour changes (evaluation results are keyed by it)
+EXPERT_VERSION = "2"  # bump when the expert's behaviour changes (evaluation results are keyed by it)
 
 __all__ = [
     "EXPERT_VERSION",

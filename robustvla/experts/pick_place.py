@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from robustvla.experts import geometry as G
 from robustvla.experts.config import ExpertConfig
@@ -189,20 +190,6 @@ _R_DOWN = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # fing
 def _rz(phi: float) -> np.ndarray:
     c, s = math.cos(phi), math.sin(phi)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def _axis_angle(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix -> axis-angle vector (3,)."""
-    cos = float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))
-    ang = math.acos(cos)
-    if ang < 1e-8:
-        return np.zeros(3)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if math.pi - ang < 1e-4:  # near pi: axis from the symmetric part
-        w, V = np.linalg.eigh((R + R.T) / 2.0)
-        axis = V[:, np.argmax(w)]
-        return axis * ang
-    return v / (2.0 * math.sin(ang)) * ang
 
 
 def _wrap_half(phi: float) -> float:
@@ -481,7 +468,7 @@ class Expert:
         a[:3] = np.clip(self.config.kp_pos * (target - pos) / POS_SCALE, -vmax, vmax)
         if phi is None:
             phi = self._phi(R)
-        err = _axis_angle(_rz(phi) @ _R_DOWN @ R.T)
+        err = Rotation.from_matrix(_rz(phi) @ _R_DOWN @ R.T).as_rotvec()  # rotation error, axis-angle (rad)
         a[3:6] = np.clip(self.config.kp_rot * err / ROT_SCALE, -1.0, 1.0)
         a[6] = grip
         return a
