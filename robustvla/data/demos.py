@@ -1,4 +1,4 @@
-"""Scripted-expert demonstrations of LIBERO tasks, stored as LeRobotDatasets.
+"""Scripted-expert demonstrations of LIBERO tasks (and of the FR5 twin's), stored as LeRobotDatasets.
 
 Generation has two phases (DESIGN.md section 3, "Scripted experts"):
 
@@ -124,10 +124,20 @@ def run_expert_episode(env, expert, rng: np.random.Generator, cfg: DemoConfig) -
     return None
 
 
+def suite_experts(suite: str):
+    """The scripted-expert module of ``suite`` (its ``make_expert`` and ``perturb_start``):
+    :mod:`robustvla.experts.fr5` for the FR5 suite, else :mod:`robustvla.experts` (LIBERO)."""
+    from robustvla import envs, experts
+    from robustvla.experts import fr5
+
+    return fr5 if envs.fr5.is_fr5(suite) else experts
+
+
 def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None) -> dict[int, dict]:
     """Phase 1: successful expert trajectories per task, resumable. Returns per-task stats."""
-    from robustvla import envs, experts
+    from robustvla import envs
 
+    experts = suite_experts(cfg.suite)
     stats = {}
     for task in cfg.tasks:
         done = sorted(_episode_path(staging, task, 0).parent.glob(f"task{task:02d}_seed*.npz"))
@@ -152,7 +162,7 @@ def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None) -> dict
                 traj = run_expert_episode(env, expert, rng, cfg)
                 attempt += 1
                 if traj is not None:
-                    traj.update(layout_body_pos=layout["body_pos"], layout_body_quat=layout["body_quat"])
+                    traj.update({f"layout_{k}": v for k, v in layout.items()})
                     _save_npz_atomic(_episode_path(staging, task, seed), task=task, seed=seed, instruction=env.instruction, **traj)
                     successes += 1
                 _write_json_atomic(attempts_file, {"attempts": attempt, "successes": successes})
@@ -216,7 +226,7 @@ def render_frames(cfg: DemoConfig, staging: Path, progress=None) -> list[Path]:
             try:
                 for p in todo:
                     traj = np.load(p)
-                    layout = {"body_pos": traj["layout_body_pos"], "body_quat": traj["layout_body_quat"]}
+                    layout = {k.removeprefix("layout_"): traj[k] for k in traj.files if k.startswith("layout_")}
                     frames = render_episode_frames(env, traj["sim_states"], layout)
                     _save_npz_atomic(staging / "frames" / p.name, **frames)
                     if progress is not None:
@@ -245,13 +255,15 @@ def write_lerobot_dataset(cfg: DemoConfig, staging: Path, building: Path, image_
     same call and compression level, so the dataset is byte-identical either way."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from robustvla.envs.fr5 import is_fr5
+
     if image_writer_threads < 0:
         raise ValueError(f"image_writer_threads must be >= 0 (0: synchronous), got {image_writer_threads}")
     if building.exists():
         shutil.rmtree(building)  # a half-written dataset from a crash: rebuilt from the stage
     ds = LeRobotDataset.create(
         repo_id=f"robustvla/{cfg.name}", fps=LIBERO_FPS, features=libero_features(cfg.resolution), root=building,
-        robot_type="panda", use_videos=False, image_writer_threads=image_writer_threads,
+        robot_type="fr5" if is_fr5(cfg.suite) else "panda", use_videos=False, image_writer_threads=image_writer_threads,
     )
     n = 0
     try:
