@@ -98,3 +98,11 @@ def test_editing_a_variants_file_changes_the_key(tmp_path):
     path.unlink()
     with pytest.raises(ValueError, match="does not exist"):
         key(spec)
+
+
+def test_physics_loop_is_not_part_of_the_key_but_msaa_is():
+    from robustvla.eval.specs import EnvSettings
+
+    lean, robosuite = (key("clean", env=EnvSettings(physics=p)) for p in ("lean", "robosuite"))
+    assert lean == robosuite  # bit-identical loops: one cell
+    assert key("clean", env=EnvSettings(msaa=False)) != lean  # other frames: another cell

@@ -179,12 +179,15 @@ class Cell:
         written: ``action/gaussian``, ``action/gaussian@0.15`` and
         ``action/gaussian:sigma=0.3`` are one cell, and a new implementation version is a
         new cell. ``episodes`` is left out: episode ``i`` is the same episode whatever the
-        count, so a cell can grow."""
+        count, so a cell can grow. So is ``env.physics``: the lean and robosuite control loops
+        give the same states bit for bit (``tests/test_lean_physics.py``), so their episodes
+        are one cell."""
         from robustvla import envs
 
         spec = PerturbationSpec(self.perturbation)
         params = self.to_params()
         params.pop("episodes")
+        params["env"].pop("physics")
         params["perturbation"] = spec.resolved()
         params["env_version"] = envs.ENV_VERSION
         blob = json.dumps(params, sort_keys=True)
