@@ -240,7 +240,7 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
     if not 1 <= len(indices) <= cell.env.envs_per_worker:
         raise ValueError(f"a block holds 1 to envs_per_worker={cell.env.envs_per_worker} episodes, got {len(indices)}")
     spec = PerturbationSpec(cell.perturbation)
-    outs, envs, recordings, t0 = [], [], [], time.perf_counter()
+    outs, bases, envs, recordings, t0 = [], [], [], [], time.perf_counter()
     results: list = [None] * len(indices)
     try:
         for slot, index in enumerate(indices):
@@ -248,11 +248,13 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
             outs.append({"index": index, "init_state": init_state, "seed": seed})
             perts = spec.build(seed)
             outs[-1]["perturbations"] = "+".join(p.name for p in perts) or "clean"
-            envs.append(PerturbedEnv(_slot_env(cell.suite, cell.task, cell.env, slot), perts))
+            bases.append(_slot_env(cell.suite, cell.task, cell.env, slot))
+            envs.append(PerturbedEnv(bases[-1], perts))
         policy = _lockstep_policy(cell.policy, envs, cell.env.envs_per_worker)
-        for env, path in zip(envs, record_paths, strict=True):
-            # render at policy queries only (never for policies blind to images), every step when recording
-            env.unwrapped.render_every = 1 if path else (cell.env.n_action_steps if policy.needs_images else 10**9)
+        for base, path in zip(bases, record_paths, strict=True):
+            # render at policy queries only (never for policies blind to images), every step when recording;
+            # set on the env given, which a distractor scene copies at each reset
+            base.render_every = 1 if path else (cell.env.n_action_steps if policy.needs_images else 10**9)
             if path:
                 from robustvla.track import Recording
 
