@@ -11,7 +11,7 @@ instructions (all arms available). Memory: one subprocess per (size, batch, meth
 + its share of the backward); the input term's is ``robustvla - no_in`` (3 pixel-PGD full passes +
 the adversarial full pass + its backward). The PGD sections are also timed on their own. Peak
 memory: the process's peak RSS minus its RSS before its first step (activations, grads, optimiser
-state). Goal (issue 7): output term <= 0.5x a baseline step.
+state). Goal: output term <= 0.5x a baseline step.
 """
 
 from __future__ import annotations

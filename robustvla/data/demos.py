@@ -1,6 +1,6 @@
 """Scripted-expert demonstrations of LIBERO tasks (and of the FR5 twin's), stored as LeRobotDatasets.
 
-Generation has two phases (DESIGN.md section 3, "Scripted experts"):
+Generation has two phases:
 
 1. **Trajectories, no rendering.** For each task, episodes start from seeded random LIBERO
    placements (never the 50 stored evaluation init states) with seeded start noise

@@ -92,7 +92,7 @@ def policy_version(spec: str) -> str:
 
             return f"expert-{getattr(experts, 'EXPERT_VERSION', '1')}"
         return "random-1"
-    from robustvla.policies import policy_version as learned_version  # issue 4
+    from robustvla.policies import policy_version as learned_version  # heavy: torch and lerobot
 
     try:
         return learned_version(spec)
@@ -113,7 +113,7 @@ def make_policy(spec: str, env, chunk_size: int = 10):
         policy = RandomPolicy(env.action_space, chunk_size=chunk_size, seed=0, scale=0.5)
         policy.needs_images = False
         return policy
-    from robustvla.policies import load_policy  # issue 4
+    from robustvla.policies import load_policy  # heavy: torch and lerobot
 
     return _cached(("policy", spec), lambda: load_policy(spec))
 
