@@ -62,7 +62,7 @@ def test_names_are_the_papers_17_in_order():
         "environment/lighting", "instruction/lexical", "instruction/syntactic",
         "instruction/adversarial"]
     assert len(P.names("environment")) == 3
-    assert sorted(P.registry()) == sorted(P.names())
+    assert sorted(P.registry()) == sorted(P.names() + list(P.REAL_WORLD_NAMES))  # the 17 and the FR5 analogues
 
 
 PAPER_DEFAULTS = {

@@ -71,7 +71,7 @@ observation ones, the 3 instruction ones, ``irrelevant_objects`` and ``lighting`
 
 from __future__ import annotations
 
-from . import action, environment, instruction, observation  # noqa: F401  (registers)
+from . import action, environment, instruction, observation, real_world  # noqa: F401  (registers)
 from .base import MODALITIES, Perturbation, keyed_rng, make, register, registry
 from .instruction import find_entities, synonyms
 from .libero_instructions import LIBERO_INSTRUCTIONS
@@ -83,7 +83,10 @@ NAMES: tuple[str, ...] = (
     "environment/external_force", "environment/irrelevant_objects", "environment/lighting",
     "instruction/lexical", "instruction/syntactic", "instruction/adversarial",
 )
-assert set(NAMES) == set(registry()), "registry and NAMES disagree"
+#: the real-world noise analogues of the FR5 experiments (Sec. 5.3; :mod:`.real_world`): registered
+#: like the 17, not among them (Table 1 and the LIBERO sweeps use NAMES)
+REAL_WORLD_NAMES: tuple[str, ...] = real_world.NAMES
+assert set(NAMES) | set(REAL_WORLD_NAMES) == set(registry()), "registry and NAMES disagree"
 
 #: perturbations of what the VLA outputs (actions and their execution)
 OUTPUT_SIDE: tuple[str, ...] = tuple(n for n in NAMES if n.startswith("action/")) + (
@@ -113,7 +116,7 @@ def sample_mixed(seed: int) -> tuple[str, str]:
 
 
 __all__ = [
-    "INPUT_SIDE", "LIBERO_INSTRUCTIONS", "MODALITIES", "NAMES", "OUTPUT_SIDE", "Perturbation",
+    "INPUT_SIDE", "LIBERO_INSTRUCTIONS", "MODALITIES", "NAMES", "OUTPUT_SIDE", "Perturbation", "REAL_WORLD_NAMES",
     "find_entities", "keyed_rng", "make", "names", "register", "registry", "sample_mixed",
     "synonyms",
 ]

@@ -132,6 +132,9 @@ class FR5Env(gym.Env):
         self._body = {n: m.body(n).id for n in self.object_names + self.clutter_names}
         self._clean_rgba = np.array(m.geom_rgba)
         self.colors: dict[str, str] = {}
+        #: called as ``hook(env)`` at every reset once the objects are placed, before the settle
+        #: steps (the clutter perturbation places its objects there)
+        self.reset_hooks: list = []
 
         image_space = spaces.Box(0, 255, (self.resolution, self.resolution, 3), np.uint8)
         self.observation_space = spaces.Dict({
@@ -194,7 +197,8 @@ class FR5Env(gym.Env):
         raise RuntimeError("no placement found in 1000 draws")  # cannot happen with these bounds
 
     def _sample_colors(self, rng: np.random.Generator) -> None:
-        self.model.geom_rgba[:] = self._clean_rgba
+        mask = np.isin(self.model.geom_bodyid, [self._body[n] for n in self.object_names])
+        self.model.geom_rgba[mask] = self._clean_rgba[mask]
         self.colors = {}
         if not self.spec_task.random_colors:
             return
@@ -208,6 +212,13 @@ class FR5Env(gym.Env):
         """Colour every geom of object ``name``."""
         b = self._body[name]
         self.model.geom_rgba[self.model.geom_bodyid == b] = np.asarray(rgba, dtype=np.float32)
+
+    def park_clutter(self) -> None:
+        """Put every clutter object back on its floor spot, out of sight, in its clean colour."""
+        for k, name in enumerate(self.clutter_names):
+            self.place_object(name, (M.CLUTTER_PARK_X + 0.3 * k, 0.0, M.FLOOR_Z), yaw=0.0)
+            b = self._body[name]
+            self.model.geom_rgba[self.model.geom_bodyid == b] = self._clean_rgba[self.model.geom_bodyid == b]
 
     def held(self, name: str) -> bool:
         """Whether a finger touches object ``name``."""
@@ -331,11 +342,12 @@ class FR5Env(gym.Env):
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self.controller.qpos_adr] = HOME
         self.data.qpos[self._finger_qpos] = M.FINGER_TRAVEL
-        for k, name in enumerate(self.clutter_names):  # parked on the floor, out of sight
-            self.place_object(name, (M.CLUTTER_PARK_X + 0.3 * k, 0.0, M.FLOOR_Z), yaw=0.0)
         self._sample_colors(rng)
+        self.park_clutter()
         for name, (x, y, yaw) in self._sample_placement(rng).items():
             self.place_object(name, (x, y, M.TABLE_TOP), yaw)
+        for hook in self.reset_hooks:
+            hook(self)
         self.init_state_index = None if init_state is None else int(init_state)
         self.restart_controller()
         for _ in range(self.settle_steps):
