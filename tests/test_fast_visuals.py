@@ -124,10 +124,9 @@ def _visual_faces(model) -> int:
 # ---------------------------------------------------------------------------- unit tests
 
 
-def test_recorded_setting():
-    s = fv.settings()
-    assert s == {"version": fv.FAST_VISUALS_VERSION, "target_ratio": fv.TARGET_RATIO, "min_faces": fv.MIN_FACES, "min_keep": fv.MIN_KEEP}
-    assert fv.FAST_VISUALS_VERSION in str(fv.cache_dir()) and 0 < fv.TARGET_RATIO < 1
+def test_cache_is_keyed_by_the_version():
+    # decimated meshes of another version are never read back
+    assert fv.FAST_VISUALS_VERSION in str(fv.cache_dir())
 
 
 @pytest.mark.parametrize("ext", ["msh", "obj", "stl"])

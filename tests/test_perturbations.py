@@ -665,11 +665,12 @@ def test_lighting_matches_the_paper():
 
 # ---------------------------------------------------------------------------------------
 # instructions
-def test_libero_instruction_list():
-    assert list(LIBERO_INSTRUCTIONS) == ["libero_spatial", "libero_object", "libero_goal",
-                                         "libero_10"]
-    assert all(len(v) == 10 for v in LIBERO_INSTRUCTIONS.values())
-    assert PAPER_INSTRUCTION == LIBERO_INSTRUCTIONS["libero_spatial"][0]
+def test_libero_instruction_list_matches_the_benchmark():
+    from robustvla import envs
+
+    for suite, texts in LIBERO_INSTRUCTIONS.items():
+        assert list(texts) == [envs.task_instruction(suite, i) for i in range(envs.num_tasks(suite))], suite
+    assert PAPER_INSTRUCTION == envs.task_instruction("libero_spatial", 0)
 
 
 _LEX = {k: alts for table in _vocab.LEXICAL.values() for k, alts in table.items()}
