@@ -48,17 +48,17 @@ def data_dir() -> Path:
 class DemoConfig:
     """Everything that defines a demonstration dataset (all recorded in its manifest)."""
 
-    suite: str = "libero_spatial"
-    tasks: tuple[int, ...] = (0, 1, 2, 3)
+    suite: str = "libero_spatial"  # LIBERO suite (robustvla envs lists them)
+    tasks: tuple[int, ...] = (0, 1, 2, 3)  # task ids within the suite
     episodes: int = 50  # successful episodes kept per task
-    resolution: int = 128
+    resolution: int = 128  # camera height = width of the stored images, pixels
     seed: int = 0  # base seed of the placement / noise draws
     dart_sigma: float = 0.1  # std of the noise added to the executed arm action (labels stay clean)
     joint_noise: float = DEFAULT_JOINT_NOISE  # std (rad) of the start-joint noise
     object_shift: float = DEFAULT_OBJECT_SHIFT  # max xy displacement (m) of each movable object at the start
     max_attempts_factor: int = 3  # give up a task after factor * episodes attempts
-    fast_visuals: bool = True
-    lite: bool = True
+    fast_visuals: bool = True  # decimated visual meshes when rendering the images (physics untouched)
+    lite: bool = True  # shadows and reflections off when rendering the images
     max_steps: int | None = None  # default: the suite's LIBERO episode limit
 
     def __post_init__(self):

@@ -122,11 +122,11 @@ def episode_seed(base_seed: int, suite: str, task: int, index: int) -> int:
 class EnvSettings:
     """How the env is built and run for an evaluation (a recorded part of every cell)."""
 
-    resolution: int = 128
-    lite: bool = True
-    fast_visuals: bool = True
-    n_action_steps: int = 5
-    max_steps: int | None = None  # default: the suite's LIBERO limit
+    resolution: int = 128  # camera height = width the policy sees, pixels
+    lite: bool = True  # shadows and reflections off
+    fast_visuals: bool = True  # decimated visual meshes (physics untouched)
+    n_action_steps: int = 5  # actions executed per policy query (the chunk's first k)
+    max_steps: int | None = None  # episode step limit; None: the suite's LIBERO limit
     physics: str = "lean"  # control loop, "lean" or "robosuite" (the same states, bit for bit)
     msaa: bool = True  # the offscreen buffer's 4x multisampling (off: other frames, another cell)
     # episodes a worker steps in lockstep, the policy queried once for all of them on a batch of
