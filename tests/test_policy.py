@@ -52,7 +52,7 @@ def test_bad_size_fails_clearly():
     with pytest.raises(ValueError, match="valid sizes"):
         RobustPI0Config(size="medium")
     with pytest.raises(ValueError, match="unknown policy"):
-        make_policy("tiny", policy="openvla")
+        make_policy("tiny", policy="octo")  # openvla and pi0_fast exist (tests/test_backbones.py)
 
 
 def test_size_constraints_are_checked():

@@ -1,6 +1,8 @@
-"""Policies: pi0 at any size (``robustvla.policies.pi0``) and loading a trained one for evaluation.
+"""Policies: pi0 at any size (``robustvla.policies.pi0``), the autoregressive pi0-FAST
+(``robustvla.policies.pi0_fast``) and OpenVLA-style (``robustvla.policies.openvla``) heads on the
+same trunk, and loading a trained one for evaluation.
 
-``make_policy(size, **config)`` builds an untrained pi0; ``load_policy(checkpoint_or_run_id)``
+``make_policy(size, policy, **config)`` builds an untrained one; ``load_policy(checkpoint_or_run_id)``
 returns a trained one wrapped for :func:`robustvla.eval.rollout` (``reset`` / ``select_chunk``).
 """
 
@@ -17,13 +19,21 @@ from robustvla.policies.pi0 import (
     make_pi0_pre_post_processors,
 )
 
-POLICIES = ("pi0",)
+from robustvla.policies.openvla import RobustOpenVLAPolicy, make_openvla_config
+from robustvla.policies.pi0_fast import RobustPI0FastPolicy, make_pi0_fast_config
+
+POLICIES = ("pi0", "pi0_fast", "openvla")
 
 
 def make_policy(size: str = "small", policy: str = "pi0", **config):
-    """An untrained policy at ``size`` (``config``: any ``PI0Config`` field)."""
+    """An untrained policy at ``size`` (``config``: any field of that policy's config; a pi0-FAST
+    policy gets its FAST tokenizer from the demos, see ``robustvla.robust.trainer.build_policy``)."""
     if policy not in POLICIES:
         raise ValueError(f"unknown policy {policy!r}; valid policies: {', '.join(POLICIES)}")
+    if policy == "pi0_fast":
+        return RobustPI0FastPolicy(make_pi0_fast_config(size, **config))
+    if policy == "openvla":
+        return RobustOpenVLAPolicy(make_openvla_config(size, **config))
     return RobustPI0Policy(make_pi0_config(size, **config))
 
 
@@ -32,7 +42,9 @@ __all__ = [
     "SIZES",
     "PolicyRunner",
     "PrefixCache",
+    "RobustOpenVLAPolicy",
     "RobustPI0Config",
+    "RobustPI0FastPolicy",
     "RobustPI0Policy",
     "get_size",
     "load_policy",

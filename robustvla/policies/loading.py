@@ -6,7 +6,9 @@ holds one, e.g. ``.../last``) or an MLflow run id of a training run (its ``check
 ``select_chunk`` turns the env observation (``pixels/image``, ``pixels/image2`` uint8 HxWx3,
 ``agent_pos`` (8,), ``task`` str) into the dataset's feature names, runs the saved preprocessor
 (instruction embedding, normalisation), samples a chunk with seeded noise (the same seed and
-observations give the same actions) and unnormalises it with the saved postprocessor.
+observations give the same actions) and unnormalises it with the saved postprocessor. The
+autoregressive heads (pi0-FAST, OpenVLA-style) decode greedily and ignore the noise; their
+queries whose tokens did not decode are counted per episode in ``PolicyRunner.episode_counters``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,9 @@ class PolicyRunner:
         if seed is not None:
             self.seed = seed
         self.generator = torch.Generator().manual_seed(self.seed)
+        # this episode's counts of the policy's per-query outcomes (token heads: "decode_failed",
+        # "decode_relaxed"; see robustvla.policies.autoregressive); empty for pi0
+        self.episode_counters: dict[str, int] = {}
 
     def observation_to_batch(self, obs: dict) -> dict:
         if "pixels" not in obs:
@@ -60,12 +65,18 @@ class PolicyRunner:
         noise = torch.randn((1, cfg.chunk_size, cfg.max_action_dim), generator=self.generator).to(next(self.policy.parameters()).device)
         kwargs = {"num_steps": self.num_inference_steps} if self.num_inference_steps else {}
         actions = self.policy.predict_action_chunk(batch, noise=noise, **kwargs)
+        for name, flags in getattr(self.policy, "last_query_counters", {}).items():
+            self.episode_counters[name] = self.episode_counters.get(name, 0) + int(flags.sum())
         return self.postprocessor(actions)[0].cpu().numpy().astype(np.float32)
 
 
 def resolve_checkpoint(source: str | Path) -> Path:
     """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id
-    (bare or as ``mlflow:<run id>``)."""
+    (bare or as ``mlflow:<run id>``), or a registered model version ``models:/<name>/<version>``."""
+    if isinstance(source, str) and source.startswith("models:/"):
+        from robustvla.track.registry import resolve_model_uri
+
+        return resolve_model_uri(source)
     source = strip_mlflow_scheme(source)
     path = Path(source)
     if path.exists():
@@ -93,28 +104,45 @@ def resolve_checkpoint(source: str | Path) -> Path:
 
 
 class CheckpointError(ValueError):
-    """A checkpoint folder that is not a robustvla pi0 checkpoint, or whose files are damaged."""
+    """A checkpoint folder that is not a robustvla policy checkpoint, or whose files are damaged."""
+
+
+def _policy_classes() -> dict:
+    """config class -> policy class of every policy ``robustvla train`` writes."""
+    from robustvla.policies.openvla import RobustOpenVLAConfig, RobustOpenVLAPolicy
+    from robustvla.policies.pi0 import RobustPI0Config, RobustPI0Policy
+    from robustvla.policies.pi0_fast import RobustPI0FastConfig, RobustPI0FastPolicy
+
+    return {RobustPI0Config: RobustPI0Policy, RobustPI0FastConfig: RobustPI0FastPolicy, RobustOpenVLAConfig: RobustOpenVLAPolicy}
 
 
 def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_action_steps: int | None = None) -> PolicyRunner:
     """A trained policy from a checkpoint folder or an MLflow run id, ready for ``rollout``.
 
     Raises :class:`CheckpointError` naming the folder for another policy type (e.g. a lerobot
-    ACT checkpoint) or damaged files (truncated weights, unreadable processor files)."""
-    from robustvla.policies.pi0 import RobustPI0Config, RobustPI0Policy, load_pre_post_processors
+    ACT checkpoint) or damaged files (truncated weights, unreadable processor files).
+    ``lerobot:<folder or hub id>``: any lerobot policy (:mod:`robustvla.policies.lerobot_policy`)."""
+    if isinstance(source, str) and source.startswith("lerobot:"):
+        from robustvla.policies.lerobot_policy import load_lerobot_policy  # lerobot's factory: a heavy import
+
+        return load_lerobot_policy(source, seed=seed, device=device, n_action_steps=n_action_steps)
+    from robustvla.policies.pi0 import load_pre_post_processors
 
     from lerobot.configs import PreTrainedConfig
+
+    classes = _policy_classes()
 
     path = resolve_checkpoint(source)
     try:
         cfg = PreTrainedConfig.from_pretrained(path)
     except Exception as err:  # noqa: BLE001  draccus/json raise many types for a foreign or damaged config
         raise CheckpointError(f"{path / 'config.json'} is not a readable policy config ({type(err).__name__}: {err})") from err
-    if not isinstance(cfg, RobustPI0Config):
-        raise CheckpointError(f"{path} holds a {getattr(cfg, 'type', type(cfg).__name__)!r} policy; valid: robustvla_pi0 checkpoints (robustvla train)")
+    if type(cfg) not in classes:
+        valid = ", ".join(k.get_choice_name(k) for k in classes)
+        raise CheckpointError(f"{path} holds a {getattr(cfg, 'type', type(cfg).__name__)!r} policy; valid: {valid} checkpoints (robustvla train)")
     cfg.device = torch.device(device).type if device is not None else "cpu"
     try:
-        policy = RobustPI0Policy.from_pretrained(path, config=cfg)
+        policy = classes[type(cfg)].from_pretrained(path, config=cfg)
         pre, post = load_pre_post_processors(path, device=str(device or "cpu"))
     except Exception as err:  # noqa: BLE001  safetensors/torch/json errors of damaged files
         raise CheckpointError(f"checkpoint {path} is damaged or incomplete ({type(err).__name__}: {err})") from err
@@ -133,8 +161,15 @@ def policy_version(source: str | Path) -> str:
     keyed by it, so results of different weights are never mixed."""
     import hashlib
 
+    if isinstance(source, str) and source.startswith("lerobot:"):
+        from robustvla.policies.lerobot_policy import lerobot_policy_version
+
+        return lerobot_policy_version(source)
     path = resolve_checkpoint(source)
     h = hashlib.sha256()
     for name in ("config.json", "model.safetensors"):
         h.update((path / name).read_bytes())
+    fast = path / "fast_tokenizer" / "tokenizer.json"  # pi0-FAST: the fitted tokenizer decodes its actions
+    if fast.exists():
+        h.update(fast.read_bytes())
     return h.hexdigest()[:16]

@@ -30,6 +30,7 @@ from typing import Protocol
 
 from torch import Tensor
 
+from robustvla.policies.autoregressive import is_token_policy
 from robustvla.policies.pi0.flow_matching import per_sample_flow_matching_loss
 from robustvla.robust.robust_methods import DomainRandomisation, RobustObjective
 
@@ -55,9 +56,13 @@ def register_method(name: str):
 @register_method("baseline")
 @dataclass
 class Baseline:
-    """Plain flow matching (lerobot's pi0 loss, masked to real action dims and non-padded steps)."""
+    """Plain flow matching (lerobot's pi0 loss, masked to real action dims and non-padded steps);
+    the token heads' own cross-entropy for the autoregressive policies."""
 
     def objective(self, policy, batch: dict, noise: Tensor, time: Tensor) -> dict[str, Tensor]:
+        if is_token_policy(policy):  # pi0-FAST, OpenVLA-style: their cross-entropy on action tokens
+            ce = policy.token_loss(batch)
+            return {"loss": ce, "cross_entropy": ce}
         fm = per_sample_flow_matching_loss(policy, batch, noise, time).mean()
         return {"loss": fm, "flow_matching": fm}
 

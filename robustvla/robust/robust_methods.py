@@ -11,6 +11,12 @@ and instruction perturbations that apply to a recorded batch; ``UCBBalancer`` gi
 conventions, the arms and the reading of the UCB are explained in docs/architecture.md
 ("Objectives").
 
+On an autoregressive head (section 4, "Generalizing to Other VLAs") every flow-matching loss is
+the head's cross-entropy on its action tokens (:func:`policy_loss`); the input term is unchanged
+(arms and pixel PGD on the observations, their effect mapped to action tokens by the model), and
+the output term, defined for OpenVLA's bins only, is an exact search over target shifts of at
+most one bin per dim that raises the cross-entropy (``RobustObjective._token_clean_and_out``).
+
 Example:
     >>> b = UCBBalancer(["a", "b"], min_pulls=1)
     >>> [b.select() for _ in range(1)], b.update(0, 1.0)["reward_z"]
@@ -30,6 +36,7 @@ from torch import Tensor
 from lerobot.utils.constants import ACTION
 
 from robustvla.perturbations import make
+from robustvla.policies.autoregressive import is_token_policy
 from robustvla.policies.pi0.flow_matching import interpolate, masked_flow_error, per_sample_flow_matching_loss
 from robustvla.policies.text_encoder import get_text_encoder
 
@@ -203,6 +210,20 @@ def mean_abs_per_dim(delta: Tensor, mask: Tensor, action_dim: int) -> Tensor:
     return (d * m).sum((0, 1)) / m.sum((0, 1)).clamp(min=1.0)
 
 
+# ----------------------------------------------------------------------------- the policy's loss
+def policy_loss(policy, batch: dict, noise: Tensor | None, time: Tensor | None) -> Tensor:
+    """The policy's training loss on ``batch`` (scalar): pi0's flow matching averaged over the
+    samples, or a token head's cross-entropy over its action tokens (``noise``/``time`` unused)."""
+    if is_token_policy(policy):
+        return policy.token_loss(batch)
+    return per_sample_flow_matching_loss(policy, batch, noise, time).mean()
+
+
+def prompt_template(policy) -> str | None:
+    """The prompt the policy embeds its instruction in (OpenVLA-style), or None (the text alone)."""
+    return getattr(policy.config, "prompt_template", None)
+
+
 # ----------------------------------------------------------------------------- input arms
 def image_keys(batch: dict) -> list[str]:
     return sorted(k for k in batch if k.startswith("observation.images.") and isinstance(batch[k], Tensor))
@@ -222,7 +243,9 @@ class InputArms:
         has_text = isinstance(batch.get("task"), (list, tuple)) and LANG_KEY in batch
         return [i for i in range(len(self.names)) if self.is_image(i) or has_text]
 
-    def apply(self, i: int, batch: dict, generator: torch.Generator) -> dict:
+    def apply(self, i: int, batch: dict, generator: torch.Generator, template: str | None = None) -> dict:
+        """``template`` (e.g. OpenVLA's prompt, ``{instruction}`` in it): what the perturbed
+        instruction is embedded inside, as the policy's preprocessor does; None: the text alone."""
         out = dict(batch)
         p = self.perts[i]
         if self.is_image(i):
@@ -234,7 +257,8 @@ class InputArms:
             p.reset(int(torch.randint(0, 2**62, (1,), generator=generator)))
             texts.append(p(text))
         out["task"] = texts
-        out[LANG_KEY] = get_text_encoder().encode(texts).to(batch[LANG_KEY].device, batch[LANG_KEY].dtype)
+        embedded = texts if template is None else [template.format(instruction=t) for t in texts]
+        out[LANG_KEY] = get_text_encoder().encode(embedded).to(batch[LANG_KEY].device, batch[LANG_KEY].dtype)
         return out
 
 
@@ -248,7 +272,7 @@ def input_pgd(policy, batch, noise, time, eps=8 / 255, alpha=2 / 255, steps=3, g
         for e in etas.values():
             e.requires_grad_(True)
         adv = {**batch, **{k: (batch[k].detach() + etas[k]).clamp(0, 1) for k in keys}}
-        loss = per_sample_flow_matching_loss(policy, adv, noise, time).mean()
+        loss = policy_loss(policy, adv, noise, time)
         grads = torch.autograd.grad(loss, [etas[k] for k in keys])
         trace.append(float(loss.detach()))
         etas = {k: (etas[k].detach() + alpha * g.sign()).clamp(-eps, eps) for k, g in zip(keys, grads)}
@@ -298,8 +322,8 @@ class ArmMethod:
     def arm_gaps(self, policy, batch: dict, noise: Tensor, time: Tensor, generator: torch.Generator) -> dict[str, float]:
         """Every available arm's raw reward on ``batch`` (eq. 7, no pixel PGD): the flow-matching
         loss under the arm minus the clean loss, with the same noise and times."""
-        clean = per_sample_flow_matching_loss(policy, batch, noise, time).mean()
-        return {self.arms[i]: float(per_sample_flow_matching_loss(policy, self.input_arms.apply(i, batch, generator), noise, time).mean() - clean)
+        clean = policy_loss(policy, batch, noise, time)
+        return {self.arms[i]: float(policy_loss(policy, self.input_arms.apply(i, batch, generator, prompt_template(policy)), noise, time) - clean)
                 for i in self.input_arms.available(batch)}
 
 
@@ -368,13 +392,40 @@ class RobustObjective(ArmMethod):
             return avail[int(torch.randint(0, len(avail), (1,), generator=self.generator))]
         return self.balancer.select(avail)  # without task strings: UCB over the image arms
 
-    def objective(self, policy, batch: dict, noise: Tensor, time: Tensor) -> dict[str, Tensor]:
-        prefix = policy.encode_prefix(batch)  # once: clean loss, action PGD and the output loss share it
-        actions, state = policy.prepare_action(batch), policy.prepare_state(batch)
-        clean = action_fm_loss(policy, batch, prefix, state, actions, torch.zeros_like(actions), noise, time).mean()
+    def check_policy(self, policy) -> None:
+        """The output term needs an action space it is defined on: pi0's flow or OpenVLA's bins."""
+        if self.use_out and is_token_policy(policy) and not hasattr(policy, "worst_bin_shift"):
+            raise ValueError(f"the output term is not defined for {type(policy).__name__} (the paper's token version searches OpenVLA's bins); "
+                             "valid here: methods without it (baseline, dr, no_out), or the openvla policy")
+
+    def _token_clean_and_out(self, policy, batch: dict):
+        """(loss, metrics, clean) of a token head (sec. 4, "Generalizing to Other VLAs"): the clean
+        cross-entropy, plus ``lambda_out`` x the cross-entropy of the bin targets shifted by at
+        most one bin per dim to raise it (:meth:`RobustOpenVLAPolicy.worst_bin_shift`)."""
+        self.check_policy(policy)
+        prefix = policy.encode_prefix(batch)  # once: clean loss, bin search and the output loss share it
+        targets, pads = policy.target_tokens(batch)
+        clean = policy.token_loss(batch, prefix, targets, pads)
         loss, out = clean, {"clean": clean.detach()}
-        delta = etas = pert = None
         if self.use_out:
+            shifted, trace = policy.worst_bin_shift(prefix, targets)
+            l_out = policy.token_loss(batch, prefix, shifted, pads)
+            loss = loss + self.lambda_out * l_out
+            moved = (shifted != targets).float()
+            out.update({"out": l_out.detach(), "out_rise": l_out.detach() - clean.detach(), "out_search_rise": torch.tensor(trace[-1] - trace[0]),
+                        "out_shifted_frac": moved.mean()})
+        return loss, out, clean
+
+    def objective(self, policy, batch: dict, noise: Tensor, time: Tensor) -> dict[str, Tensor]:
+        delta = etas = pert = None
+        if is_token_policy(policy):
+            loss, out, clean = self._token_clean_and_out(policy, batch)
+        else:
+            prefix = policy.encode_prefix(batch)  # once: clean loss, action PGD and the output loss share it
+            actions, state = policy.prepare_action(batch), policy.prepare_state(batch)
+            clean = action_fm_loss(policy, batch, prefix, state, actions, torch.zeros_like(actions), noise, time).mean()
+            loss, out = clean, {"clean": clean.detach()}
+        if self.use_out and not is_token_policy(policy):
             eps, alpha = self.action_ball(policy.config.max_action_dim)
             delta, trace = action_pgd(policy, batch, prefix, noise, time, eps, alpha, self.steps_out, self.generator)
             l_out = action_fm_loss(policy, batch, prefix, state, actions, delta, noise, time).mean()
@@ -386,9 +437,9 @@ class RobustObjective(ArmMethod):
                 out.update({f"out_abs_delta_raw_{j}": raw[j] for j in range(d)})
         if self.use_in:
             arm = self.choose_arm(batch)
-            pert = self.input_arms.apply(arm, batch, self.generator)
+            pert = self.input_arms.apply(arm, batch, self.generator, prompt_template(policy))
             etas, trace = input_pgd(policy, pert, noise, time, self.eps_in, self.alpha_in, self.steps_in, self.generator)
-            l_in = per_sample_flow_matching_loss(policy, with_eta(pert, etas), noise, time).mean()
+            l_in = policy_loss(policy, with_eta(pert, etas), noise, time)
             loss = loss + self.lambda_in * l_in
             under_arm = trace[0] if trace else float(l_in.detach())  # the arm's loss before the pixel ascent (eq. 7)
             reward = self.balancer.update(arm, under_arm - float(clean.detach()))
@@ -420,7 +471,7 @@ class DomainRandomisation(ArmMethod):
         avail = self.input_arms.available(batch)
         arm = avail[int(torch.randint(0, len(avail), (1,), generator=self.generator))]
         self.counts[arm] += 1
-        fm = per_sample_flow_matching_loss(policy, self.input_arms.apply(arm, batch, self.generator), noise, time).mean()
+        fm = policy_loss(policy, self.input_arms.apply(arm, batch, self.generator, prompt_template(policy)), noise, time)
         out = {"loss": fm, "flow_matching": fm.detach(), "arm": torch.tensor(float(arm))}
         out.update({f"pulls_{arm_short(a)}": torch.tensor(float(c)) for a, c in zip(self.arms, self.counts)})
         return {k: v.to(fm.device) for k, v in out.items()}

@@ -58,11 +58,15 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from robustvla.data import open_dataset
+from robustvla.policies import POLICIES
+from robustvla.policies.autoregressive import is_token_policy
 from robustvla.policies.loading import policy_version, resolve_checkpoint
+from robustvla.policies.openvla import RobustOpenVLAPolicy, make_openvla_config, make_openvla_pre_post_processors
 from robustvla.policies.pi0 import RobustPI0Policy, make_pi0_config, make_pi0_pre_post_processors
 from robustvla.policies.pi0.configuration import libero_policy_features
 from robustvla.policies.pi0.flow_matching import sample_flow_noise_time
 from robustvla.policies.pi0.sizes import get_size
+from robustvla.policies.pi0_fast import FastActionTokenizer, RobustPI0FastPolicy, make_pi0_fast_config, make_pi0_fast_pre_post_processors, quantile_normalize
 from robustvla.profiles import PROJECT_ROOT, get_profile
 from robustvla.robust.data import InMemoryDemos, normalized_per_raw
 from robustvla.robust.methods import get_method
@@ -80,12 +84,12 @@ class TrainArgs:
     """Everything that defines a training run (all of it is logged as MLflow params)."""
 
     dataset: str  # a dataset folder (LeRobot format) or hub repo id
-    policy: str = "pi0"
+    policy: str = "pi0"  # policy type (robustvla.policies)
     size: str = "small"  # robustvla.policies.pi0.sizes
     method: str = "baseline"  # robustvla.robust.methods
-    steps: int = 20_000
+    steps: int = 20_000  # optimiser steps
     batch_size: int = 64  # global batch (split over processes)
-    seed: int = 0
+    seed: int = 0  # training seed: batch order, shifts, flow noise and times
     profile: str = "cpu"  # names the MLflow experiment robustvla/<profile>/train
     init_from: str | None = None  # fine-tune: a checkpoint folder, run id or mlflow:<run id> whose (EMA) weights start the run
     # policy
@@ -94,20 +98,20 @@ class TrainArgs:
     num_inference_steps: int = 10  # Euler steps (lerobot pi0 default)
     normalization: str = "MEAN_STD"  # state/action: MEAN_STD (lerobot pi0) or QUANTILES (lerobot pi05)
     # optimiser: AdamW with lerobot pi0's betas/eps/weight decay/clip; peak lr for training from scratch
-    lr: float = 3e-4
+    lr: float = 3e-4  # peak learning rate (training from scratch)
     min_lr: float = 3e-5  # cosine floor (lerobot pi0: peak / 10)
     warmup_steps: int = 500  # linear warmup, capped at 10% of the steps
-    betas: tuple[float, float] = (0.9, 0.95)
-    eps: float = 1e-8
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0
+    betas: tuple[float, float] = (0.9, 0.95)  # AdamW betas (lerobot pi0)
+    eps: float = 1e-8  # AdamW epsilon (lerobot pi0)
+    weight_decay: float = 0.01  # AdamW weight decay (lerobot pi0)
+    grad_clip: float = 1.0  # gradient-norm clip (lerobot pi0)
     ema_decay: float = 0.999  # EMA of weights, warmed up as min(decay, (1+k)/(10+k))
     shift_px: int | None = None  # random-shift pad in pixels; None: resolution // 16 (4 px at 64 px)
     # bookkeeping
-    checkpoint_every: int = 1000
-    log_every: int = 10
+    checkpoint_every: int = 1000  # steps between checkpoints (and resume points)
+    log_every: int = 10  # steps between MLflow metric writes
     arm_gap_every: int = ARM_GAP_EVERY  # methods over input arms: log every arm's loss gap every N steps (0: never)
-    run_name: str | None = None
+    run_name: str | None = None  # MLflow run name (not part of the run's identity)
 
     def identity(self) -> dict:
         """The params that key the run. Fields added after the first runs leave it when at their
@@ -268,10 +272,12 @@ class TrainState:
 
 def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     """(policy, preprocessor, postprocessor) for ``args`` with the stats of ``demos``."""
-    if args.policy != "pi0":
-        raise ValueError(f"unknown policy {args.policy!r}; valid policies: pi0")
+    if args.policy not in POLICIES:
+        raise ValueError(f"unknown policy {args.policy!r}; valid policies: {', '.join(POLICIES)}")
     if args.normalization not in ("MEAN_STD", "QUANTILES"):
         raise ValueError(f"normalization must be MEAN_STD or QUANTILES, got {args.normalization!r}")
+    if args.policy != "pi0":
+        return _build_token_policy(args, demos, device)
     inputs, outputs = libero_policy_features(demos.resolution, demos.image_keys)
     mode = NormalizationMode[args.normalization]
     config = make_pi0_config(
@@ -284,9 +290,45 @@ def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     stats = {k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in demos.stats[k].items()} for k in ("observation.state", "action")}
     policy = RobustPI0Policy(config).to(device)
     pre, post = make_pi0_pre_post_processors(config, stats)
+    _preprocess_on(pre, device)
+    return policy, pre, post
+
+
+def _preprocess_on(pre, device: str) -> None:
     for i, step in enumerate(pre.steps):  # this process's device (e.g. cuda:1 under accelerate), not just its type
         if isinstance(step, DeviceProcessorStep):
             pre.steps[i] = DeviceProcessorStep(device=str(device), float_dtype=step.float_dtype)
+
+
+def _build_token_policy(args: TrainArgs, demos, device: str):
+    """pi0-FAST or OpenVLA-style at ``args.size``. Their recipes fix the action normalisation:
+    1st-99th percentiles to [-1, 1] (QUANTILES); ``args.normalization`` applies to the state.
+    pi0-FAST fits its FAST tokenizer on the demos' normalised chunks (every frame's chunk of
+    ``chunk_size``, padded steps repeating the episode's last action, as it trains on them); the
+    OpenVLA-style head predicts one action per query (``chunk_size``/``n_action_steps`` 1 in its
+    config whatever ``args`` say; its targets are each chunk's first action)."""
+    inputs, outputs = libero_policy_features(demos.resolution, demos.image_keys)
+    norm = {"VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode[args.normalization], "ACTION": NormalizationMode.QUANTILES}
+    common = dict(
+        input_features=inputs, output_features=outputs, device=torch.device(device).type, normalization_mapping=norm,
+        optimizer_lr=args.lr, optimizer_betas=tuple(args.betas), optimizer_eps=args.eps, optimizer_weight_decay=args.weight_decay,
+        optimizer_grad_clip_norm=args.grad_clip, scheduler_warmup_steps=min(args.warmup_steps, max(1, args.steps // 10)), scheduler_decay_steps=args.steps, scheduler_decay_lr=args.min_lr,
+    )
+    stats = {k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in demos.stats[k].items()} for k in ("observation.state", "action")}
+    if args.policy == "openvla":
+        config = make_openvla_config(args.size, **common)
+        policy = RobustOpenVLAPolicy(config).to(device)
+        pre, post = make_openvla_pre_post_processors(config, stats)
+    else:
+        chunks = quantile_normalize(demos.action[demos.chunk_index], stats["action"]).numpy()
+        config = make_pi0_fast_config(args.size, chunk_size=args.chunk_size, n_action_steps=args.n_action_steps, **common)
+        tokenizer = FastActionTokenizer.fit(list(chunks), scale=config.fast_scale, vocab_size=config.fast_vocab_size)
+        longest = max(len(ids) for ids in tokenizer.encode(chunks))
+        config.max_action_tokens = longest + 2  # BOS + the longest demo chunk + EOS
+        config.max_decoding_steps = 2 * longest + 1  # greedy decoding stops at EOS; room for longer outputs
+        policy = RobustPI0FastPolicy(config, action_tokenizer=tokenizer).to(device)
+        pre, post = make_pi0_fast_pre_post_processors(config, stats)
+    _preprocess_on(pre, device)
     return policy, pre, post
 
 
@@ -305,6 +347,8 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
             f"{len(unexpected)} unexpected {unexpected[:3]}, {len(shapes)} with other shapes {sorted(shapes)[:3]}"
         )
     policy.load_state_dict(state, strict=True)
+    if hasattr(policy, "load_checkpoint_files"):  # e.g. pi0-FAST's tokenizer: the one the weights were trained with
+        policy.load_checkpoint_files(path)
     return {"source": str(source), "version": policy_version(path)}
 
 
@@ -443,8 +487,10 @@ def _next_batch(state: TrainState, demos: InMemoryDemos, preprocessor, shift_px:
     """The step's global draw (the same on every process: frames, shifts, flow noise and times),
     this process's slice of it, normalised: (batch, noise, time)."""
     raw = demos.batch(state.sampler.next(), shift_px=shift_px, generator=state.data_gen)
-    noise, flow_t = sample_flow_noise_time(state.policy, batch_size, generator=state.noise_gen)
     batch = preprocessor({k: v[procs.slice] for k, v in raw.items()})
+    if is_token_policy(state.policy):  # cross-entropy on action tokens: no flow noise or times
+        return batch, None, None
+    noise, flow_t = sample_flow_noise_time(state.policy, batch_size, generator=state.noise_gen)
     return batch, noise[procs.slice].to(procs.device), flow_t[procs.slice].to(procs.device)
 
 
@@ -495,6 +541,8 @@ def train(
     torch.manual_seed(args.seed)  # weight init
     policy, preprocessor, postprocessor = build_policy(args, demos, device=str(procs.device))
     init = _load_init_weights(policy, args.init_from) if args.init_from else None
+    if hasattr(method, "check_policy"):  # e.g. an output term the policy's head does not define
+        method.check_policy(policy)
     if hasattr(method, "set_action_units"):  # e.g. an action ball in raw (env) units
         method.set_action_units(normalized_per_raw(demos.stats["action"], args.normalization))
     policy.train()
