@@ -11,7 +11,7 @@ from robustvla.cli.commands import Command
 from robustvla.profiles import Profile
 from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, train
 
-TRAIN_POLICIES = ("pi0",)
+TRAIN_POLICIES = ("pi0", "pi0_fast", "openvla")  # robustvla.policies.POLICIES
 TRAIN_NORMALIZATIONS = ("MEAN_STD", "QUANTILES")  # lerobot pi0's and pi05's state/action normalisation
 
 
