@@ -174,12 +174,17 @@ def sha(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+RECORD_KEYS = ("index", "seed", "init_state", "outcome", "success", "length", "failure_reason", "error", "n_queries", "perturbations", "actions_digest")
+
+
 def episode_records(results: Path) -> dict:
-    """{(cell folder, index): record without timings} of every episode under ``results``."""
+    """{"policy task perturbation index": the record's outcome fields (no timings)} of every
+    episode under ``results`` (keyed by what the episode is, not by the cell folder's name)."""
     out = {}
     for f in sorted(Path(results).glob("**/episodes/*.json")):
         rec = json.loads(f.read_text())
-        out[f"{f.parent.parent.name}/{f.stem}"] = {k: v for k, v in rec.items() if k not in TIMING_KEYS and k != "traceback"}
+        cell = json.loads((f.parent.parent / "cell.json").read_text())
+        out[f"{cell['policy']} t{cell['task']} {rec.get('perturbations', cell['perturbation'])} #{rec['index']}"] = {k: rec.get(k) for k in RECORD_KEYS}
     return out
 
 
@@ -212,14 +217,38 @@ def sweep_state(work: Path) -> dict:
     return {"records": recs, "episodes": len(recs), "expected": expected, "mlflow_cell_runs": len(runs), "mlflow_duplicate_cells": len(keys) - len(set(keys)), "litter": tmp_litter(work / "results")}
 
 
+def dataset_digest(root: Path) -> str:
+    """Digest of what a dataset holds, not of how its files were serialised: parquet tables by
+    value, JSON by parsed value (two builds of the same episodes differ in parquet metadata
+    and JSON key order); the manifest (timings, the byte hash) is left out."""
+    import pandas as pd
+
+    h = hashlib.sha256()
+    for p in sorted(Path(root).rglob("*")):
+        if not p.is_file() or p.name == "robustvla_manifest.json":
+            continue
+        h.update(str(p.relative_to(root)).encode())
+        if p.suffix == ".parquet":
+            h.update(pd.util.hash_pandas_object(pd.read_parquet(p).astype(str), index=True).values.tobytes())
+        elif p.suffix == ".json":
+            h.update(json.dumps(json.loads(p.read_text()), sort_keys=True).encode())
+        elif p.suffix == ".jsonl":
+            h.update("".join(json.dumps(json.loads(ln), sort_keys=True) for ln in p.read_text().splitlines() if ln.strip()).encode())
+        else:
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def demos_state(work: Path) -> dict:
     from robustvla.data.demos import verify_dataset
 
-    found = [p for p in (work / "data" / "demos").iterdir() if p.is_dir() and not p.name.endswith((".building", ".staging"))]
+    from robustvla.data.demos import MANIFEST
+
+    found = [p.parent for p in (work / "data").rglob(MANIFEST) if not p.parent.name.endswith((".building", ".staging"))]
     if len(found) != 1:
         return {"error": f"{len(found)} datasets"}
     m = verify_dataset(found[0])
-    return {"content_hash": m["content_hash"][:16], "episodes": m["episodes"], "frames": m["frames"], "litter": tmp_litter(work / "data"), "mlflow_demo_runs": len(mlflow_runs(work, "robustvla/smoke/demos")), "path": str(found[0])}
+    return {"content_hash": m["content_hash"][:16], "data_digest": dataset_digest(found[0]), "episodes": m["episodes"], "frames": m["frames"], "litter": tmp_litter(work / "data"), "mlflow_demo_runs": len(mlflow_runs(work, "robustvla/smoke/demos")), "path": str(found[0])}
 
 
 def train_state(work: Path) -> dict:
@@ -255,7 +284,8 @@ def compare(kind: str, base: dict, got: dict) -> dict:
     if kind == "demos":
         lost = sorted(set(base["episodes"]) - set(got["episodes"]))
         dup = len(got["episodes"]) - len(set(got["episodes"]))
-        return {"identical": got["content_hash"] == base["content_hash"] and got["episodes"] == base["episodes"], "lost": len(lost), "duplicated": dup, "corrupted": int(got["content_hash"] != base["content_hash"]), "litter": got["litter"], "mlflow_demo_runs": got["mlflow_demo_runs"]}
+        return {"identical": got["data_digest"] == base["data_digest"] and got["episodes"] == base["episodes"], "lost": len(lost), "duplicated": dup, "corrupted": int(got["data_digest"] != base["data_digest"]),
+                "byte_identical": got["content_hash"] == base["content_hash"], "litter": got["litter"], "mlflow_demo_runs": got["mlflow_demo_runs"]}
     lost = sorted(set(base["checkpoints"]) - set(got["checkpoints"]))
     corrupted = sum(got["weights"].get(s) != w for s, w in base["weights"].items() if s in got["weights"])
     return {
@@ -274,7 +304,7 @@ def kill_campaign(kind: str, work: Path, kills: int, window_s: float, dataset: P
 
     def argv(w: Path) -> list[str]:
         if kind == "demos":
-            return [*DEMOS_ARGS, "--data-dir", str(w / "data" / "demos")]
+            return [*DEMOS_ARGS, "--data-dir", str(w / "data")]
         if kind == "train":
             return [*TRAIN_ARGS, "--dataset", str(dataset), "--out-dir", str(w / "out")]
         return ["sweep", str(write_sweep_config(w / "sweep.yaml")), "--results-dir", str(w / "results")]
@@ -333,6 +363,27 @@ def case_kills(work: Path, kills: int, window_s: float, commands: list[str]) -> 
 
 
 # ============================================================================ disks
+def last_output(log: Path) -> list[str]:
+    """Lines printed by the last command of a child log."""
+    lines = Path(log).read_text().splitlines()
+    starts = [i for i, ln in enumerate(lines) if ln.startswith("$ ")]
+    return lines[starts[-1] + 1 :] if starts else lines
+
+
+def printed_traceback(lines: list[str]) -> bool:
+    """A traceback of the command itself (not the renderer's "Exception ignored in __del__" at exit)."""
+    return any(ln.startswith("Traceback") and not (i and lines[i - 1].startswith("Exception ignored")) for i, ln in enumerate(lines))
+
+
+def error_line(log: Path) -> str:
+    """The last command's error message (its ``error:`` line, else the last line printed before
+    any renderer noise at exit), with "(traceback)" when it printed one."""
+    out = last_output(log)
+    keep = out[: next((i for i, ln in enumerate(out) if ln.startswith("Exception ignored")), len(out))]
+    line = next((ln for ln in reversed(keep) if "error" in ln.lower()), keep[-1] if keep else "")
+    return line + (" (after a traceback)" if printed_traceback(out) else "")
+
+
 def tree_digest(root: Path) -> dict:
     return {str(p.relative_to(root)): sha(p) for p in sorted(Path(root).rglob("*")) if p.is_file()}
 
@@ -370,10 +421,10 @@ def case_disk(work: Path) -> dict:
                         f.flush()
             cfg = write_sweep_config(d / f"{name.replace(' ', '_')}.yaml", episodes=3)  # one more episode per cell to write
             r = run_cli(["sweep", str(cfg), "--results-dir", str(mnt / "results")], d / "logs")
-            tail = (d / "logs" / "child.log").read_text().strip().splitlines()[-3:]
+            out = last_output(d / "logs" / "child.log")
             after = tree_digest(mnt / "results")
             changed = [k for k in before if after.get(k) != before[k]]
-            rows.append({"case": f"sweep results on a {name}", "rc": r["rc"], "message": tail[-1] if tail else "", "traceback": any("Traceback" in t for t in tail),
+            rows.append({"case": f"sweep results on a {name}", "rc": r["rc"], "message": next((ln for ln in out if "error" in ln.lower()), out[-1] if out else ""), "traceback": printed_traceback(out),
                          "files_before": len(before), "damaged": len(changed), "new_files": len(set(after) - set(before))})
     # demos on a full disk
     mnt = d / "demos_full"
@@ -385,8 +436,8 @@ def case_disk(work: Path) -> dict:
         with open(mnt / "filler", "wb") as f:
             f.write(b"\0" * (4 * 2**20 - 256 * 1024))
         r = run_cli([*DEMOS_ARGS, "--data-dir", str(mnt / "demos")], d / "logs")
-        tail = (d / "logs" / "child.log").read_text().strip().splitlines()[-3:]
-        rows.append({"case": "demos on a nearly full disk (256 KiB free)", "rc": r["rc"], "message": tail[-1] if tail else "", "traceback": any("Traceback" in t for t in (d / "logs" / "child.log").read_text().splitlines()[-40:]),
+        out = last_output(d / "logs" / "child.log")
+        rows.append({"case": "demos on a nearly full disk (256 KiB free)", "rc": r["rc"], "message": next((ln for ln in reversed(out) if "rror" in ln), out[-1] if out else ""), "traceback": printed_traceback(out),
                      "files_before": 0, "damaged": 0, "new_files": sum(1 for p in (mnt / "demos").rglob("*") if p.is_file()) if (mnt / "demos").exists() else 0})
     return {"rows": rows}
 
@@ -400,15 +451,18 @@ def case_corrupt(work: Path) -> dict:
     k = work / "kills"
     # an episode record
     res = d / "results"
-    shutil.copytree(k / "sweep_uninterrupted" / "results", res)
+    cfg = write_sweep_config(d / "sweep.yaml")
+    r = run_cli(["sweep", str(cfg), "--results-dir", str(res)], d)
+    if r["rc"] != 0:
+        raise RuntimeError(f"the sweep to damage failed (rc {r['rc']}); see {d / 'child.log'}")
+    reference = episode_records(res)
     victim = sorted(res.glob("**/episodes/00001.json"))[0]
     victim.write_text(victim.read_text()[: len(victim.read_text()) // 2])
     r = run_cli(["results", "--results-dir", str(res)], d)
-    msg = (d / "child.log").read_text().strip().splitlines()[-1]
+    msg = error_line(d / "child.log")
     rows.append({"file": "episode record (truncated)", "command": "robustvla results", "rc": r["rc"], "named": victim.name in msg and victim.parent.parent.name in msg, "message": msg})
-    cfg = write_sweep_config(d / "sweep.yaml")
     r = run_cli(["sweep", str(cfg), "--results-dir", str(res)], d)
-    same = episode_records(res) == episode_records(k / "sweep_uninterrupted" / "results")
+    same = episode_records(res) == reference
     rows.append({"file": "episode record (truncated)", "command": "robustvla sweep (re-run)", "rc": r["rc"], "named": victim.name in (d / "child.log").read_text(), "message": f"re-ran the damaged episode; records identical to the uninterrupted run: {same}"})
     # a checkpoint
     t = train_state(k / "train_uninterrupted")
@@ -419,12 +473,12 @@ def case_corrupt(work: Path) -> dict:
     w = ck / "model.safetensors"
     w.write_bytes(w.read_bytes()[: w.stat().st_size // 2])
     r = run_cli(["eval", "--policy", str(ck), "--tasks", "0", "--episodes", "1", "--resolution", "64", "--max-steps", "10", "--profile", "smoke", "--results-dir", str(d / "ck_results")], d)
-    msg = (d / "child.log").read_text().strip().splitlines()[-1]
+    msg = error_line(d / "child.log")
     episodes = len(list((d / "ck_results").glob("**/episodes/*.json"))) if (d / "ck_results").exists() else 0
     rows.append({"file": "checkpoint weights (truncated)", "command": "robustvla eval", "rc": r["rc"], "named": str(ck) in msg, "message": msg, "episodes_written": episodes})
     ds = Path(demos_state(k / "demos_uninterrupted")["path"])
     r = run_cli([*TRAIN_ARGS, "--init-from", str(ck), "--dataset", str(ds), "--out-dir", str(d / "ft")], d)
-    msg = (d / "child.log").read_text().strip().splitlines()[-1]
+    msg = error_line(d / "child.log")
     rows.append({"file": "checkpoint weights (truncated)", "command": "robustvla train --init-from", "rc": r["rc"], "named": str(ck) in msg, "message": msg})
     # a dataset shard
     dcopy = d / "dataset"
@@ -434,8 +488,7 @@ def case_corrupt(work: Path) -> dict:
     b[len(b) // 2] ^= 0xFF
     shard.write_bytes(bytes(b))
     r = run_cli([*TRAIN_ARGS, "--dataset", str(dcopy), "--out-dir", str(d / "ds_out")], d)
-    log = (d / "child.log").read_text().strip().splitlines()
-    msg = log[-1]
+    msg = error_line(d / "child.log")
     trained = len(mlflow_runs(d, "robustvla/smoke/train"))
     rows.append({"file": "dataset shard (one byte flipped in a parquet file)", "command": "robustvla train", "rc": r["rc"], "named": str(dcopy) in msg or shard.name in msg, "message": msg, "train_runs_started": trained})
     return {"rows": rows, "checkpoints_in_run": len(t.get("checkpoints", []))}
@@ -498,7 +551,7 @@ def case_fuzz(work: Path, examples: int) -> dict:
                 fl.append(f"{type(e).__name__}: {str(e)[:160]} <- {traceback.format_exc().strip().splitlines()[-3].strip()[:120]}")
 
     values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10**6, 10**6), st.text(max_size=6), st.booleans(), st.none(), st.lists(st.floats(-5, 5), max_size=4))
-    param_names = st.sampled_from(["sigma", "scale", "level", "magnitude", "direction", "duration", "p", "max_shift", "bias", "x", "interval_min", "interval_max", "intensity"])
+    param_names = st.sampled_from(["sigma", "scale", "magnitude", "direction", "duration", "p", "max_shift", "bias", "x", "interval_min", "interval_max", "intensity"])
     cfg = settings(max_examples=examples, deadline=None, suppress_health_check=list(HealthCheck), database=None)
 
     @cfg
@@ -506,8 +559,17 @@ def case_fuzz(work: Path, examples: int) -> dict:
     def fuzz_perturbation(name, level, params):
         record("perturbation parameters (P.make)", lambda: P.make(name, level=level, **params) and None)
 
+    spec_texts = st.one_of(
+        st.text(alphabet="abcdefghijklmnopqrstuvwxyz/_@:=,+.0123456789-", max_size=40),
+        st.builds(  # name[@level][:key=value,...], from valid and invalid parts
+            lambda n, lvl, kv: n + (f"@{lvl}" if lvl else "") + (":" + ",".join(f"{k}={v}" for k, v in kv.items()) if kv else ""),
+            st.sampled_from(names + ["action/nope", "clean+action/gaussian"]), st.sampled_from([None, "0.5", "-1", "nan", "inf", "x"]),
+            st.dictionaries(st.sampled_from(["sigma", "magnitude", "max_shift", "duration", "level", "bogus"]), st.sampled_from(["0.1", "-3", "nan", "[1,2]", "x", "null"]), max_size=2),
+        ),
+    )
+
     @cfg
-    @given(st.text(alphabet="abcdefghijklmnopqrstuvwxyz/_@:=,+.0123456789-", max_size=40))
+    @given(spec_texts)
     def fuzz_spec(text):
         record("perturbation spec strings", lambda: PerturbationSpec(text) and None)
 
@@ -625,6 +687,10 @@ def write_report(work: Path, out: Path, argv: list[str]) -> None:
         L += (["", "Notes:", ""] + notes) if notes else []
         L += ["", "Lost: episodes / dataset episodes / checkpoints of the uninterrupted run missing from the finished one. Duplicated: an eval cell logged as two MLflow runs, a dataset episode twice, or a training run split over two MLflow runs. "
               "Corrupted: a record, dataset hash or checkpoint's weights that differ from the uninterrupted run. Temp files: leftovers of interrupted atomic writes (hidden `.tmp` files, never read).", ""]
+        byte_same = [ch.get("byte_identical") for ch in k.get("demos", {}).get("checks", []) if "byte_identical" in ch]
+        if byte_same:
+            L += [f"Datasets compare by value (parquet tables, parsed JSON): {sum(byte_same)} of {len(byte_same)} finished datasets are also byte-identical to the uninterrupted one "
+                  "(lerobot writes a fresh schema fingerprint into the parquet metadata and JSON in its own key order at each build, so the manifest's byte hash names a build, not its data).", ""]
         demo_runs = [ch.get("mlflow_demo_runs") for ch in k.get("demos", {}).get("checks", []) if ch.get("mlflow_demo_runs") is not None]
         if demo_runs:
             L += [f"MLflow runs of `robustvla demos` per finished dataset (a killed run stays RUNNING; the re-run opens a new one): {demo_runs}.", ""]
@@ -659,7 +725,7 @@ def write_report(work: Path, out: Path, argv: list[str]) -> None:
         L += ["## Determinism", "", f"The kill case's sweep run again in fresh processes; reference: {dt['reference']}.", "", "| executor | workers | exit code | episodes | records differing from the reference |", "|---|---|---|---|---|"]
         for r in dt["rows"]:
             L.append(f"| {r['executor']} | {r['workers']} | {r['rc']} | {r['episodes']} | {r['differing_from_reference']} |")
-        L.append("")
+        L += ["", "Compared: index, seed, init state, outcome, success, length, failure reason, error, queries, perturbations and the digest of the executed actions.", ""]
     fo = load("forces")
     if fo:
         L += ["## Simulator blow-ups: external force at 1x, 3x and 10x the paper's 200 N", "", f"Policy {fo['policy']}, episodes of at most {fo['max_steps']} steps (pushes start at step 40-50), sweep exit code {fo['rc']}.", "",

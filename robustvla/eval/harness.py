@@ -31,6 +31,7 @@ answers with a wrongly shaped chunk stops the sweep at once, named.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -364,11 +365,23 @@ def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[in
 
 
 # ------------------------------------------------------------------ cells
+class ResultsWriteError(ValueError):
+    """The results folder cannot be written (full disk, read-only or unwritable folder)."""
+
+
 def _write_json_atomic(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``obj`` to ``path`` atomically (a temp file, then a rename): a crash or a full
+    disk leaves the previous file (or none), never a partial one; :class:`ResultsWriteError`
+    (naming the file) for any OS error, with the temp file removed."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str))
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str))
+        os.replace(tmp, path)
+    except OSError as err:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise ResultsWriteError(f"cannot write results file {path}: {err.strerror or err} (results already written are untouched; free space or fix the folder's permissions, then re-run)") from None
 
 
 def cell_dir(cell: Cell, root: Path) -> Path:
