@@ -77,12 +77,18 @@ class ReproduceCommand:
 
 @dataclass
 class ViewCommand:
-    """Open a Rerun recording: a .rrd file or an MLflow run id with a rerun/ artifact."""
+    """Open a Rerun recording: a .rrd file, an MLflow run id with a rerun/ artifact, or (--replay) an evaluated episode re-simulated into one."""
 
-    target: str  # a .rrd file or an MLflow run id
+    target: str | None = None  # a .rrd file or an MLflow run id
+    replay: Path | None = None  # an episode record, <results>/<cell>/episodes/<index>.json: re-simulate it (seeded) into a recording and open that
+    out: Path | None = None  # where --replay writes the recording (default <cell>/recordings/replay_<index>.rrd)
     web: bool = False  # serve the web viewer instead of the native one
     dry_run: bool = False  # print the command only
     positional: ClassVar[tuple] = ("target",)
+
+    def __post_init__(self):
+        if (self.target is None) == (self.replay is None):
+            raise ValueError("give a recording (a .rrd file or an MLflow run id) or --replay <episode record>: one of the two")
 
 
 # ------------------------------------------------------------------------------ defaults
@@ -162,7 +168,15 @@ def run_reproduce(cmd: ReproduceCommand) -> int:
 
 
 def run_view(cmd: ViewCommand) -> int:
-    target = Path(cmd.target)
+    if cmd.replay is not None:
+        from robustvla.track.replay import replay_episode  # runs the simulator
+
+        rrd, record = replay_episode(cmd.replay, out=cmd.out)
+        print(f"episode {record['index']} re-simulated: {record['outcome']} after {record['length']} steps"
+              f" ({'as recorded' if record['reproduced'] else 'NOT as recorded: the code or its versions changed since'}); recording {rrd}")
+        target = rrd
+    else:
+        target = Path(cmd.target)
     if target.exists():
         rrd = target
     else:

@@ -141,6 +141,7 @@ class _Episode:
     def result(self) -> EpisodeResult:
         if self.recording is not None:
             self.recording.set_step(self.step_count)
+            self.recording.log_scene(self.base)  # the final state
             self.recording.log_event("success" if self.success else f"failure: {self.failure}", level="INFO" if self.success else "WARN")
         return EpisodeResult(self.success, self.step_count, None if self.success else self.failure, self.pol_s, self.env_s, self.n_queries, [], self.executed, self.planned)
 

@@ -125,6 +125,7 @@ def rollout(
         failure = None
     if recording is not None:
         recording.set_step(step)
+        recording.log_scene(base)  # the final state
         recording.log_event("success" if success else f"failure: {failure}", level="INFO" if success else "WARN")
     return EpisodeResult(success, step, failure, pol_s, env_s, n_queries, frames, executed, planned)
 
@@ -154,6 +155,7 @@ def _record_step(rec, base, step: int, obs: dict, info: dict, action) -> None:
         rec.log_cameras(obs["pixels"], kind="observed")  # as the policy saw it (perturbed)
         rec.log_cameras(info.get("pixels_clean", obs["pixels"]), kind="rendered")  # the clean render
     rec.log_action("policy", action)
+    rec.log_scene(base)  # the MuJoCo scene in 3D (body poses)
     if "agent_pos" in obs:
         rec.log_eef(np.asarray(obs["agent_pos"])[:3])
     if hasattr(base, "object_positions"):

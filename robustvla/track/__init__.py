@@ -1,4 +1,4 @@
-"""Tracking: MLflow runs (params, metrics, checkpoints, get-or-compute) and Rerun recordings."""
+"""Tracking: MLflow runs (params, metrics, checkpoints, get-or-compute) and Rerun recordings (3D MuJoCo scenes included)."""
 
 from robustvla.track.mlflow_runs import (
     experiment_name,
@@ -11,9 +11,11 @@ from robustvla.track.mlflow_runs import (
     start_run,
     tracking_uri,
 )
+from robustvla.track.mujoco_rerun import MujocoScene
 from robustvla.track.rerun_rec import Recording
 
 __all__ = [
+    "MujocoScene",
     "Recording",
     "experiment_name",
     "find_run",

@@ -7,6 +7,8 @@ Entity layout (later issues add to it, keep the names stable):
 - ``action/policy/<i>``, ``action/executed/<i>``: action time series, one scalar per dimension
 - ``world/eef``: end-effector point, ``world/eef_path``: its trajectory so far (3D)
 - ``world/objects/<name>``: object positions (3D)
+- ``world/scene/...``: the MuJoCo scene in 3D, its geometry once and its body poses per step
+  (:meth:`Recording.log_scene`, layout in :mod:`robustvla.track.mujoco_rerun`)
 - ``instruction``: the instruction as given (text); ``events``: success/failure events (text log)
 
 Time lines: ``step`` (control step) and ``sim_time`` (seconds).
@@ -32,14 +34,18 @@ from typing import Mapping
 import numpy as np
 import rerun as rr
 
+from robustvla.track.mujoco_rerun import MujocoScene, model_and_data, render_option
+
 ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper")
 
 
 class Recording:
     """A Rerun recording stream saved to ``path``; written to a temporary file and moved into
-    place on close, so a crash never leaves a truncated ``.rrd`` under the final name."""
+    place on close, so a crash never leaves a truncated ``.rrd`` under the final name.
 
-    def __init__(self, path: str | Path, application_id: str = "robustvla", recording_id: str | None = None):
+    ``scene3d``: :meth:`log_scene` logs the env's MuJoCo scene in 3D (off: it does nothing)."""
+
+    def __init__(self, path: str | Path, application_id: str = "robustvla", recording_id: str | None = None, scene3d: bool = True):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
@@ -47,6 +53,8 @@ class Recording:
         self.stream.save(str(self._tmp))
         self._eef_path: list[np.ndarray] = []
         self._closed = False
+        self.scene3d = bool(scene3d)
+        self._scene: MujocoScene | None = None
 
     # -------------------------------------------------------------- context
     def __enter__(self) -> "Recording":
@@ -96,6 +104,21 @@ class Recording:
     def log_objects(self, positions: Mapping[str, np.ndarray]) -> None:
         for name, pos in positions.items():
             self.stream.log(f"world/objects/{name}", rr.Points3D([np.asarray(pos, dtype=np.float32).reshape(3)], radii=0.02))
+
+    def log_scene(self, env) -> None:
+        """The env's MuJoCo scene at the current time: its geometry the first time (and again
+        when the env's model is a new one, e.g. a rebuilt distractor scene), then the poses of
+        its moving bodies. Does nothing with ``scene3d`` off or for an env that is not a MuJoCo
+        scene. Reads the kinematics as they are (computes nothing, so the episode is unchanged)."""
+        if not self.scene3d:
+            return
+        found = model_and_data(env)
+        if found is None:
+            return
+        model, data = found
+        if self._scene is None or self._scene.model is not model:
+            self._scene = MujocoScene(self.stream, model, data, option=render_option(env))
+        self._scene.log_state(data)
 
     def log_instruction(self, text: str) -> None:
         self.stream.log("instruction", rr.TextDocument(text), static=True)
