@@ -50,6 +50,7 @@ from robustvla.eval.stats import wilson_interval
 from robustvla.profiles import PROJECT_ROOT
 
 EXECUTORS = ("process", "ray")
+BYOVLA_PREFIX = "byovla:"  # a policy spec byovla:<policy>: BYOVLA (robustvla.baselines.byovla) around <policy>
 OUTCOMES = ("success", "failure", "error")
 EPISODE_FIELDS = ("index", "init_state", "seed", "outcome", "success", "length", "failure_reason", "error", "policy_seconds", "env_seconds", "n_queries", "perturbations")
 
@@ -87,6 +88,10 @@ def results_dir(profile: str) -> Path:
 # ------------------------------------------------------------------ policies
 def policy_version(spec: str) -> str:
     """A version string for a policy spec: results are keyed by it."""
+    if spec.startswith(BYOVLA_PREFIX):  # BYOVLA around a policy: its version and the wrapped one's
+        from robustvla.baselines import byovla
+
+        return byovla.version(policy_version(byovla.inner_spec(spec)))
     if spec in ("expert", "random"):
         if spec == "expert":
             from robustvla import experts
@@ -102,7 +107,13 @@ def policy_version(spec: str) -> str:
 
 
 def make_policy(spec: str, env, chunk_size: int = 10):
-    """Build the policy for one episode (the expert is privileged: it reads ``env``'s simulator)."""
+    """Build the policy for one episode (the expert is privileged: it reads ``env``'s simulator;
+    so does BYOVLA's segmentation stand-in, ``byovla:<policy>``)."""
+    if spec.startswith(BYOVLA_PREFIX):
+        from robustvla.baselines import byovla
+
+        inner = byovla.inner_spec(spec)
+        return byovla.BYOVLA(make_policy(inner, env, chunk_size), env, blind=inner in ("expert", "random"))
     if spec == "expert":
         from robustvla import experts
 
@@ -223,7 +234,7 @@ def _lockstep_policy(spec: str, envs: list, batch_size: int):
     the expert and the random policy, one per episode."""
     from robustvla.eval.lockstep import BatchedRunner, PerEpisodePolicies
 
-    if spec in ("expert", "random"):
+    if spec in ("expert", "random") or spec.startswith(BYOVLA_PREFIX):  # BYOVLA reads its episode's env
         return PerEpisodePolicies([make_policy(spec, env) for env in envs])
     return BatchedRunner(make_policy(spec, envs[0]), batch_size)
 
@@ -300,7 +311,7 @@ def preflight_policies(cells: list[Cell]) -> None:
         first.setdefault(cell.policy, cell)
     for spec, cell in first.items():
         try:
-            learned = spec not in ("expert", "random")
+            learned = spec not in ("expert", "random") and not spec.startswith(BYOVLA_PREFIX)
             policy = make_policy(spec, None) if learned else None  # a load failure before any env is built
             base = _base_env(cell.suite, cell.task, cell.env)
             env = PerturbedEnv(base, [])

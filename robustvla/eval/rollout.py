@@ -92,7 +92,7 @@ def rollout(
     if recording is not None and "task" in obs:
         recording.log_instruction(obs["task"])
     frames, executed, planned, queue = [], [], [], []
-    success, failure, n_queries, step = False, None, 0, 0
+    success, failure, n_queries, step, queried = False, None, 0, 0, False
     while step < limit:
         if not queue:
             t0 = time.perf_counter()
@@ -100,12 +100,16 @@ def rollout(
             pol_s += time.perf_counter() - t0
             n_queries += 1
             queue = list(chunk[:n_action_steps])
+            queried = True
             if keep_frames and "pixels" in obs and info.get("rendered", True):  # a new frame, not a repeat
                 frames.append(next(iter(obs["pixels"].values())))
         action = queue.pop(0)
         planned.append(np.asarray(action))
         if recording is not None:
             _record_step(recording, base, step, obs, info, action)
+            if queried and hasattr(policy, "record_query"):  # what the policy adds per query (BYOVLA: its edits)
+                policy.record_query(recording)
+        queried = False
         t0 = time.perf_counter()
         obs, _, terminated, truncated, info = env.step(action)
         env_s += time.perf_counter() - t0

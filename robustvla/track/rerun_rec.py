@@ -10,6 +10,10 @@ Entity layout (later issues add to it, keep the names stable):
 - ``world/scene/...``: the MuJoCo scene in 3D, its geometry once and its body poses per step
   (:meth:`Recording.log_scene`, layout in :mod:`robustvla.track.mujoco_rerun`)
 - ``instruction``: the instruction as given (text); ``events``: success/failure events (text log)
+- run-time interventions (BYOVLA), per query: ``cameras/<key>/sensitive`` (the regions judged
+  sensitive, a segmentation image labelled with their names), ``cameras/<key>/edited`` (the
+  frame the policy received, when edited), ``intervention/delta/<region>`` (each region's
+  probe score), ``intervention/forward_passes`` and ``intervention/log`` (text)
 
 Time lines: ``step`` (control step) and ``sim_time`` (seconds).
 
@@ -122,6 +126,20 @@ class Recording:
 
     def log_instruction(self, text: str) -> None:
         self.stream.log("instruction", rr.TextDocument(text), static=True)
+
+    def log_intervention(self, camera: str, query) -> None:
+        """One query of a run-time intervention (a :class:`robustvla.baselines.byovla.Intervention`):
+        its sensitive regions, the edited frame, each region's Delta and the forward passes."""
+        names = [(i + 1, p.name) for i, p in enumerate(query.probes) if p.sensitive]
+        self.stream.log(f"cameras/{camera}/sensitive", rr.AnnotationContext([(0, "none")] + names))
+        self.stream.log(f"cameras/{camera}/sensitive", rr.SegmentationImage(np.asarray(query.sensitive_mask, np.uint16)))
+        if query.edited is not None:
+            self.stream.log(f"cameras/{camera}/edited", rr.Image(np.asarray(query.edited)))
+        for p in query.probes:
+            self.stream.log(f"intervention/delta/{p.name}", rr.Scalars(float(p.delta)))
+        self.stream.log("intervention/forward_passes", rr.Scalars(float(query.forward_passes)))
+        lines = [f"{p.name} ({p.kind}) delta={p.delta:.4g}" + (" sensitive" if p.sensitive else "") + (f", {p.recolours} recolour(s) -> {p.final_delta:.4g}" if p.recolours else "") for p in query.probes]
+        self.stream.log("intervention/log", rr.TextLog(f"{query.forward_passes} forward passes; " + "; ".join(lines)))
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         self.stream.log("events", rr.TextLog(text, level=level))

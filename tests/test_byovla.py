@@ -1,0 +1,209 @@
+"""BYOVLA around a policy: the probe finds what the policy looks at, the edit removes it, the
+probe's noise is shared, blind policies pass through, and it runs through the harness."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from robustvla.baselines.byovla import BYOVLA, BYOVLAConfig, action_delta, noise_floor, with_image
+from robustvla.envs.segmentation import instance_labels, task_regions
+from robustvla.eval import harness
+from robustvla.eval.rollout import RandomPolicy
+from robustvla.eval.specs import Cell, EnvSettings
+
+torch.set_num_threads(1)
+RES = 64
+DISTRACTOR = "cookies_1"  # not an object of interest of libero_spatial task 0 (bowl_1 onto plate_1)
+
+
+class CentreMeanPolicy:
+    """A stub whose translation reads the agent view's mean pixel value in the frame's centre
+    (so anything drawn there moves it), plus a little of the sampling noise."""
+
+    needs_images, noise_shape, n_action_steps = True, (4, 7), 4
+
+    def __init__(self):
+        self.seen: list[np.ndarray] = []
+
+    def reset(self, seed=None):
+        self.seen = []
+
+    def sample_chunks(self, obs, noise):
+        centre = obs["pixels"]["image"][16:48, 16:48].astype(np.float64) / 255.0
+        out = np.zeros((noise.shape[0], 4, 7))
+        out[..., :3] = centre.mean() + 0.01 * noise[..., :3].numpy()
+        return out
+
+    def select_chunk(self, obs):
+        self.seen.append(obs["pixels"]["image"])
+        return self.sample_chunks(obs, torch.zeros(1, *self.noise_shape))[0]
+
+
+class ConstantPolicy(CentreMeanPolicy):
+    """Needs images but never looks at them."""
+
+    def sample_chunks(self, obs, noise):
+        return np.zeros((noise.shape[0], 4, 7)) + 0.01 * noise[..., :7].numpy()[:, :4]
+
+
+def _scene_with_distractor_in_front(env):
+    """The env reset, ``DISTRACTOR`` moved 30 cm in front of the agent-view camera; its observation."""
+    obs, _ = env.reset(seed=0, options={"init_state": 0})
+    sim = env.sim
+    cid = sim.model.camera_name2id("agentview")
+    forward = -sim.data.cam_xmat[cid].reshape(3, 3)[:, 2]  # MuJoCo cameras look along -z
+    env.teleport_object(DISTRACTOR, sim.data.cam_xpos[cid] + 0.3 * forward)
+    return {**obs, "pixels": env.render_cameras()}
+
+
+def _mask(env, name):
+    labels, names = instance_labels(env)
+    return labels == names.index(name)
+
+
+def test_a_distractor_in_front_of_the_camera_is_found_sensitive_and_removed(spatial_env):
+    obs = _scene_with_distractor_in_front(spatial_env)
+    mask = _mask(spatial_env, DISTRACTOR)
+    assert mask.sum() > 200  # it fills a good part of the 64 px frame
+    inner = CentreMeanPolicy()
+    byovla = BYOVLA(inner, spatial_env, seed=0)
+    byovla.select_chunk(obs)
+    q = byovla.last_query
+    probe = {p.name: p for p in q.probes}
+    assert DISTRACTOR in q.sensitive and probe[DISTRACTOR].delta >= byovla.config.threshold
+    assert not any(name in probe for name in ("akita_black_bowl_1", "plate_1", "MountedPanda0"))  # of interest / the robot: never probed
+    assert q.forward_passes == 1 + len(q.probes) + 2 * sum(p.recolours for p in q.probes) + 1
+    # the policy's final image: the distractor's pixels now look like their surroundings
+    seen, original = inner.seen[-1].astype(np.float64), obs["pixels"]["image"].astype(np.float64)
+    assert q.edited is not None and np.array_equal(seen, q.edited)
+    import cv2
+
+    ring = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool) & ~mask
+    contrast = lambda img: np.abs(img[mask].mean(0) - img[ring].mean(0)).max()  # noqa: E731
+    assert contrast(original) > 20 and contrast(seen) < 0.35 * contrast(original)
+    assert np.abs(seen[mask] - original[mask]).mean() > 20
+    assert (q.sensitive_mask[mask] == 1 + [p.name for p in q.probes].index(DISTRACTOR)).all()
+
+
+def test_identical_seeds_give_identical_edits(spatial_env):
+    obs = _scene_with_distractor_in_front(spatial_env)
+    runs = []
+    for _ in range(2):
+        byovla = BYOVLA(CentreMeanPolicy(), spatial_env)
+        byovla.reset(seed=7)
+        chunk = byovla.select_chunk(obs)
+        runs.append((chunk, byovla.last_query))
+    (c1, q1), (c2, q2) = runs
+    assert np.array_equal(c1, c2) and np.array_equal(q1.edited, q2.edited) and np.array_equal(q1.sensitive_mask, q2.sensitive_mask)
+    assert [(p.name, p.delta, p.recolours) for p in q1.probes] == [(p.name, p.delta, p.recolours) for p in q2.probes]
+    other = BYOVLA(CentreMeanPolicy(), spatial_env, seed=8)
+    other.select_chunk(obs)
+    assert [p.delta for p in other.last_query.probes] != [p.delta for p in q1.probes]  # the draws follow the seed
+
+
+def test_policies_blind_to_images_pass_through_unedited(spatial_env):
+    random = RandomPolicy(spatial_env.action_space, chunk_size=10, seed=0)
+    random.needs_images = False
+    byovla = BYOVLA(random, None)
+    byovla.reset(seed=3)
+    obs = {"agent_pos": np.zeros(8, np.float32), "task": "x"}  # no pixels: nothing is rendered for it
+    got = byovla.select_chunk(obs)
+    random.reset(seed=3)
+    assert np.array_equal(got, random.select_chunk(obs)) and byovla.last_query is None and byovla.counters["byovla_forward_passes"] == 0
+    for spec in ("byovla:expert", "byovla:random"):
+        pol = harness.make_policy(spec, spatial_env)
+        assert isinstance(pol, BYOVLA) and pol.blind and pol.sampler is None
+        assert pol.needs_images == getattr(pol.policy, "needs_images", True)  # the env renders for it as for the policy alone
+
+
+def test_a_policy_that_ignores_the_image_triggers_no_edit(spatial_env):
+    obs = _scene_with_distractor_in_front(spatial_env)
+    inner = ConstantPolicy()
+    byovla = BYOVLA(inner, spatial_env, seed=0)
+    byovla.select_chunk(obs)
+    q = byovla.last_query
+    assert q.probes and all(p.delta == 0.0 and not p.sensitive for p in q.probes)
+    assert q.edited is None and inner.seen[-1] is obs["pixels"]["image"] and byovla.counters["byovla_edits"] == 0
+
+
+def test_bad_wrapped_policy_names_are_clear_errors(spatial_env):
+    with pytest.raises(ValueError, match="names no policy to wrap"):
+        harness.policy_version("byovla:")
+    with pytest.raises(ValueError, match="wraps BYOVLA in BYOVLA"):
+        harness.policy_version("byovla:byovla:random")
+    with pytest.raises(harness.PolicyLoadError, match="valid policies: expert, random"):
+        harness.policy_version("byovla:/no/such/checkpoint")
+    with pytest.raises(ValueError, match="sampling it with given noise"):
+        BYOVLA(object(), spatial_env)
+    with pytest.raises(ValueError, match="n_samples"):
+        BYOVLAConfig(n_samples=0)
+    assert harness.policy_version("byovla:random").startswith("byovla-1-opencv") and harness.policy_version("byovla:random").endswith("+random-1")
+
+
+def test_action_delta_is_the_weighted_translation_distance():
+    a, b = np.zeros((5, 4, 7)), np.zeros((5, 4, 7))
+    b[..., 3:] = 1.0  # rotation and gripper: weight 0
+    assert action_delta(a, b, BYOVLAConfig().weights) == 0.0
+    b[..., 0], b[..., 1] = 0.3, 0.4
+    assert action_delta(a, b, BYOVLAConfig().weights) == pytest.approx(0.5)
+
+
+# ------------------------------------------------------------------ the real small pi0
+@pytest.fixture(scope="module")
+def small_pi0(tmp_path_factory):
+    """The real ``small`` pi0 (random weights) with its processors, saved as a checkpoint."""
+    from robustvla.policies import PolicyRunner
+    from robustvla.policies.fake_data import make_fake_dataset
+    from robustvla.robust.data import InMemoryDemos
+    from robustvla.robust.trainer import TrainArgs, build_policy
+
+    folder = tmp_path_factory.mktemp("ckpt")
+    demos = InMemoryDemos(make_fake_dataset(folder / "fake", episodes=2, length=12, resolution=RES), chunk_size=10, resolution=RES)
+    torch.manual_seed(0)
+    policy, pre, post = build_policy(TrainArgs(dataset="-", size="small"), demos)
+    for part in (policy, pre, post):
+        part.save_pretrained(folder / "pretrained_model")
+    return PolicyRunner(policy, pre, post), folder / "pretrained_model"
+
+
+def test_with_identical_noise_two_clean_probes_agree_exactly(small_pi0, spatial_env):
+    runner, _ = small_pi0
+    obs, _ = spatial_env.reset(seed=0, options={"init_state": 0})
+    byovla = BYOVLA(runner, spatial_env, seed=0)
+    image = obs["pixels"]["image"]
+    noise = byovla.draw_noise()
+    first, second = byovla.sample(obs, image, noise), byovla.sample(obs, image, noise.clone())
+    assert first.shape == (5, runner.n_action_steps, 7)
+    assert action_delta(first, second, byovla.config.weights) == 0.0
+    floor = noise_floor(byovla, obs, pairs=2)  # different noise: the probe's noise floor
+    assert all(d > 0 for d in floor)
+    # a batch of N rows from N noises: row i is the policy's chunk for noise i
+    runner.reset(seed=0)
+    single = runner.select_chunk(with_image(obs, "image", image))
+    runner.reset(seed=0)
+    own = torch.randn((1, runner.chunk_size, runner.policy.config.max_action_dim), generator=runner.generator)
+    assert np.allclose(byovla.sampler(obs, own.expand(3, -1, -1).contiguous())[1], single, atol=1e-4)
+
+
+def test_byovla_around_a_small_pi0_runs_through_the_harness_and_records_its_edits(small_pi0, tmp_path):
+    from robustvla.track.rerun_rec import verify_rrd
+
+    _, ckpt = small_pi0
+    spec = f"byovla:{ckpt}"
+    cell = Cell(spec, harness.policy_version(spec), "libero_spatial", 0, "clean", episodes=1, env=EnvSettings(resolution=RES, n_action_steps=5, max_steps=5))
+    path = tmp_path / "ep.rrd"
+    try:
+        harness.preflight_policies([cell])
+        ep = harness.run_episode(cell.to_params(), 0, str(path))
+    finally:
+        harness._close_cached_envs()
+    assert ep["outcome"] == "failure" and ep["length"] == 5 and ep["n_queries"] == 1, ep.get("traceback")
+    verify_rrd(path)
+    printed = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "print", str(path)], capture_output=True, text=True, check=True).stdout
+    assert all(f" - {e} - " in printed for e in ("/cameras/image/sensitive", "/intervention/forward_passes", "/intervention/log"))
