@@ -11,11 +11,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import robustvla.envs as envs
+from robustvla.data.demos import DemoConfig, generate_demos, open_dataset, verify_dataset
 from robustvla.envs.fr5 import FR5Env, TASKS
 from robustvla.envs.fr5 import model as M
 from robustvla.envs.fr5.kinematics import JOINT_LIMITS, LINK_MASS, MAX_JOINT_SPEED, dh_forward
 from robustvla.envs.fr5.objects import OBJECTS
-from robustvla.experts.fr5 import make_expert
+from robustvla.envs.fr5.tasks import PALETTE
+from robustvla.experts.fr5 import make_expert, perturb_start
 
 LO, HI = np.array(JOINT_LIMITS).T
 
@@ -177,7 +179,6 @@ def test_random_colors_are_seeded_and_restored_by_the_layout():
         assert len(seen) > 3
         e.set_scene_layout(layout)
         bowl = e.model.geom_rgba[e.model.geom_bodyid == e.model.body("bowl").id][0]
-        from robustvla.envs.fr5.tasks import PALETTE
         np.testing.assert_allclose(bowl, PALETTE[first["bowl"]], atol=1e-6)
     finally:
         e.close()
@@ -263,3 +264,22 @@ def test_expert_succeeds_on_seed_0(task):
         assert success, f"task {task}: expert ended in phase {expert.phase} after {expert.attempts} failed attempts"
     finally:
         e.close()
+
+
+def test_demos_of_the_fr5_suite_round_trip_with_their_colours(tmp_path):
+    cfg = DemoConfig(suite="fr5", tasks=(1,), episodes=1, resolution=32)
+    path = generate_demos(cfg, root=tmp_path, progress=False)
+    manifest = verify_dataset(path)
+    assert manifest["episodes"] == ["task01_seed100000"] and manifest["expert_stats"]["1"]["successes"] == 1
+    ds = open_dataset(path)
+    assert ds.meta.robot_type == "fr5" and ds[0]["task"] == TASKS[1].instruction
+    # the first frame is the start of the expert's episode, in the seed's random colours
+    e = FR5Env(1, resolution=32, lite=True)
+    try:
+        e.reset(seed=cfg.episode_seed(1, 0))
+        perturb_start(e, np.random.default_rng(cfg.episode_seed(1, 0)))
+        live = e.render_cameras()["image"]
+    finally:
+        e.close()
+    stored = (ds[0]["observation.images.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(stored, live)

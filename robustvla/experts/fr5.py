@@ -42,7 +42,6 @@ from scipy.spatial.transform import Rotation
 from robustvla.envs.fr5 import model as M
 from robustvla.envs.fr5.env import POS_SCALE, ROT_SCALE, FR5Env
 from robustvla.envs.fr5.objects import OBJECTS
-from robustvla.envs.fr5.tasks import NEXT_TO_GAP
 
 GRIP_OPEN, GRIP_CLOSE = -1.0, 1.0
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "release", "retreat")
@@ -189,7 +188,6 @@ class FR5Expert:
                 best = p
                 break
         self.goal_xy = best if best is not None else plate + dist * np.array([math.cos(middle), math.sin(middle)])
-        assert NEXT_TO_GAP > self.config.next_to_margin
         return self.goal_xy
 
     # ------------------------------------------------------------------ servo
@@ -211,14 +209,13 @@ class FR5Expert:
     # ------------------------------------------------------------------ phases
     def _approach(self) -> np.ndarray:
         c = self.config
-        xy, direction, z = self._grasp()
+        xy, direction, _ = self._grasp()
         self.yaw = self._choose_yaw(direction) if self.yaw is None else self.yaw
         pos, _ = self._eef()
         hover = self._obj()[0][2] + self.shape.height + c.hover
         far = np.linalg.norm(pos[:2] - xy) > 0.03
-        goal_z = max(hover, pos[2]) if far and pos[2] < hover - 0.02 else hover
         if far and pos[2] < hover - 0.02:  # rise before travelling
-            return self._servo(np.r_[pos[:2], goal_z], self.yaw, GRIP_OPEN, c.travel_speed)
+            return self._servo(np.r_[pos[:2], hover], self.yaw, GRIP_OPEN, c.travel_speed)
         if (np.linalg.norm(pos[:2] - xy) < c.xy_tolerance and abs(pos[2] - hover) < 0.02
                 and self._yaw_error(self.yaw) < c.yaw_tolerance and self.env.finger_opening() > 0.8 * M.FINGER_TRAVEL):
             self._enter("descend")
@@ -238,7 +235,6 @@ class FR5Expert:
 
     def _close(self) -> np.ndarray:
         c = self.config
-        xy, _, z = self._grasp()
         pos, _ = self._eef()
         action = self._servo(np.r_[pos[:2], self.hold_z], self.yaw, GRIP_CLOSE, c.slow_speed)
         if self.phase_t >= c.close_min_steps and self._both_fingers():
@@ -326,10 +322,7 @@ class FR5Expert:
     # ------------------------------------------------------------------ acting
     def act(self) -> np.ndarray:
         """The next action (7,), from the current state."""
-        if self.done and not self.env.check_success() and self.attempts >= self.config.max_attempts:
-            pos, _ = self._eef()
-            return self._servo(pos, self.yaw if self.yaw is not None else 0.0, GRIP_OPEN, self.config.slow_speed)
-        if self.done:
+        if self.done:  # finished (or given up): hold still, gripper open
             pos, _ = self._eef()
             return self._servo(pos, self.yaw if self.yaw is not None else 0.0, GRIP_OPEN, self.config.slow_speed)
         phase = self.phase

@@ -40,8 +40,10 @@ Example:
 
 from __future__ import annotations
 
+import atexit
 import math
 import time
+import weakref
 from typing import Any
 
 import gymnasium as gym
@@ -63,6 +65,16 @@ N_INIT_STATES = 50
 PLACE_X, PLACE_Y = (0.33, 0.58), (-0.20, 0.20)
 PLACE_GAP = 0.04  # m between footprints
 EVAL_PLACEMENT_KEY = 0x46523500  # generator key of the evaluation placements ("FR5")
+
+
+#: envs with a renderer, closed at exit before EGL is torn down (the hook is registered after the
+#: first GL context, so it runs before the EGL display's own exit hook)
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+
+
+def _close_renderers() -> None:
+    for env in list(_LIVE):
+        env.close()
 
 
 def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
@@ -295,6 +307,10 @@ class FR5Env(gym.Env):
         t0 = time.perf_counter()
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, self.resolution, self.resolution)
+            if not _LIVE:
+                atexit.unregister(_close_renderers)
+                atexit.register(_close_renderers)
+            _LIVE.add(self)
         mujoco.mj_forward(self.model, self.data)
         r = self._renderer
         out = {}
