@@ -345,7 +345,7 @@ def kill_campaign(kind: str, work: Path, kills: int, window_s: float, dataset: P
         by_window[w] = by_window.get(w, 0) + 1
     total = lambda key: sum(c.get(key) or 0 for c in checks)  # noqa: E731
     return {
-        "command": " ".join(argv(work / "x")).replace(str(work / "x"), "<work>"), "kills": len(landed), "attempts": attempts, "by_window": by_window, "runs": runs, "checks": checks,
+        "command": " ".join(argv(work / "x")).replace(str(work / "x"), "<work>").replace(str(dataset), "<the uninterrupted demos dataset>"), "kills": len(landed), "attempts": attempts, "by_window": by_window, "runs": runs, "checks": checks,
         "finished_runs_compared": len(checks), "identical": sum(bool(c.get("identical")) for c in checks),
         "lost": total("lost"), "duplicated": total("duplicated"), "corrupted": total("corrupted"), "litter": total("litter"),
         "uninterrupted": {k: v for k, v in base.items() if k != "records"},
@@ -666,6 +666,8 @@ def case_forces(work: Path, episodes: int, max_steps: int) -> dict:
 def write_report(work: Path, out: Path, argv: list[str]) -> None:
     load = lambda n: json.loads((work / f"{n}.json").read_text()) if (work / f"{n}.json").exists() else None  # noqa: E731
     L = ["# Reliability: a measured fault campaign", "", f"Produced by `{' '.join(argv)}` (every number below is read from its output files).", ""]
+    if (work / "notes.md").exists():  # how this campaign was run, when it deviates from one plain invocation
+        L += [(work / "notes.md").read_text().strip(), ""]
     try:
         from robustvla.track.versions import machine_description as md
 
@@ -675,7 +677,7 @@ def write_report(work: Path, out: Path, argv: list[str]) -> None:
     k = load("kills")
     if k:
         L += ["## kill -9 and re-run", "", "Each kill sends SIGKILL to the command's whole process group while the aimed window is open; the next run of the same command resumes. "
-              "Every finished run is compared with an uninterrupted one (episode records without timings; the dataset's content hash and episode list; "
+              "Every finished run is compared with an uninterrupted one (episode records without timings; the dataset's tables and metadata by value and its episode list; "
               "the final weights, every checkpoint's weights and the loss curve).", "",
               "| command | kills | landed in (window: kills) | finished runs compared | identical | lost | duplicated | corrupted | temp files left |", "|---|---|---|---|---|---|---|---|---|"]
         k = {name: c for name, c in k.items() if isinstance(c, dict)}
@@ -753,7 +755,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--force-episodes", type=int, default=30)
     ap.add_argument("--force-max-steps", type=int, default=100)
     ap.add_argument("--report", type=Path, default=ROOT / "reports" / "cpu" / "reliability.md")
-    ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--report-only", action="store_true", help="rewrite the report from <work>/*.json (and <work>/notes.md, if any)")
     args = ap.parse_args(argv)
     os.nice(10)
     args.work.mkdir(parents=True, exist_ok=True)
