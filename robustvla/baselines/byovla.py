@@ -39,8 +39,8 @@ unedited, with no probe.
 
 Example:
     >>> import numpy as np
-    >>> action_delta(np.zeros((5, 4, 7)), np.full((5, 4, 7), 0.1), (1, 1, 1, 0, 0, 0, 0))  # sqrt(3) * 0.1
-    0.17320508075688776
+    >>> round(action_delta(np.zeros((5, 4, 7)), np.full((5, 4, 7), 0.1), (1, 1, 1, 0, 0, 0, 0)), 6)  # sqrt(3) * 0.1
+    0.173205
 """
 
 from __future__ import annotations
