@@ -103,7 +103,7 @@ def policy_version(spec: str) -> str:
     try:
         return learned_version(spec)
     except (OSError, ValueError) as err:
-        raise PolicyLoadError(f"policy {spec!r} cannot be loaded: {err}; valid policies: expert, random, a checkpoint folder, mlflow:<run id>") from None
+        raise PolicyLoadError(f"policy {spec!r} cannot be loaded: {err}; valid policies: expert, random, a checkpoint folder, mlflow:<run id>, models:/<name>/<version>, lerobot:<folder or hub id>") from None
 
 
 def make_policy(spec: str, env, chunk_size: int = 10):

@@ -2,7 +2,7 @@
 
 Config keys (all optional but ``policies``)::
 
-    policies: [expert, mlflow:<run_id>, path/to/checkpoint]
+    policies: [expert, mlflow:<run_id>, path/to/checkpoint, models:/<name>/<version>, lerobot:<folder or hub id>]
     suite: libero_spatial
     tasks: [0, 1, 2, 3]
     perturbations: [clean, action/gaussian, observation/shift@0.5, mixed]   # or "all": clean + the 17
@@ -32,7 +32,7 @@ from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 class SweepConfig:
     """A grid of evaluation cells: every policy on every (task, perturbation) for the same paired episodes."""
 
-    policies: list[str]  # expert, random, a checkpoint folder, or mlflow:<run id>
+    policies: list[str]  # expert, random, a checkpoint folder, mlflow:<run id>, models:/<name>/<version>, lerobot:<folder or hub id>
     suite: str = "libero_spatial"  # LIBERO suite (robustvla envs lists them)
     tasks: list[int] = field(default_factory=lambda: [0])  # task ids of the suite, e.g. 0 1 2 3 or 0-3
     perturbations: list[str] = field(default_factory=lambda: ["clean"])  # clean, a registry name (name@level, name:k=v), a+b, mixed, all
@@ -44,12 +44,17 @@ class SweepConfig:
     executor: str = "process"  # process or ray
     record_episodes: int = 2  # Rerun recordings per cell
     profile: str = "cpu"  # names the results folder and the MLflow experiment
+    # lerobot: policies: "dataset" (full visuals and rendering at the resolution their config
+    # expects, as lerobot's LIBERO datasets were made) or "sweep" (the env above; warned)
+    lerobot_env: str = "dataset"
 
     def __post_init__(self):
         if not self.policies:
             raise ValueError("a sweep config needs at least one entry in 'policies'")
         if self.executor not in EXECUTORS:
             raise ValueError(f"unknown executor {self.executor!r}; valid: {', '.join(EXECUTORS)}")
+        if self.lerobot_env not in ("dataset", "sweep"):
+            raise ValueError(f"unknown lerobot_env {self.lerobot_env!r}; valid: dataset, sweep")
         if isinstance(self.env, dict):
             env_valid = {f.name for f in dataclasses.fields(EnvSettings)}
             bad = sorted(set(self.env) - env_valid)
@@ -161,13 +166,24 @@ def build_cells(cfg: SweepConfig) -> list[Cell]:
     for p in perts:
         PerturbationSpec(p)
     versions = {p: policy_version(p) for p in cfg.policies}
+    envs = {p: policy_env(p, env, cfg.lerobot_env) for p in cfg.policies}
     # policies innermost: a sweep stopped part-way leaves every policy on the same cells (paired)
     return [
-        Cell(policy=pol, policy_version=versions[pol], suite=cfg.suite, task=int(t), perturbation=p, episodes=cfg.episodes, base_seed=cfg.base_seed, env=env)
+        Cell(policy=pol, policy_version=versions[pol], suite=cfg.suite, task=int(t), perturbation=p, episodes=cfg.episodes, base_seed=cfg.base_seed, env=envs[pol])
         for p in perts
         for t in cfg.tasks
         for pol in cfg.policies
     ]
+
+
+def policy_env(policy: str, env: EnvSettings, lerobot_env: str = "dataset") -> EnvSettings:
+    """The env settings ``policy`` is evaluated with: ``env``, or for a ``lerobot:`` policy those
+    of its dataset (:func:`robustvla.policies.lerobot_policy.lerobot_env_settings`)."""
+    if not policy.startswith("lerobot:"):
+        return env
+    from robustvla.policies.lerobot_policy import lerobot_env_settings  # lerobot's config classes: a heavy import
+
+    return lerobot_env_settings(policy, env, lerobot_env)
 
 
 def run_sweep(cfg: SweepConfig, root: Path | None = None, progress: bool = True) -> pd.DataFrame:
