@@ -72,7 +72,8 @@ from robustvla.robust.data import InMemoryDemos, normalized_per_raw
 from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, params_hash
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, params_hash, training_run_name
+from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
 RESUMABLE_STATUSES = ("RUNNING", "FAILED", "KILLED")
@@ -422,7 +423,8 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
 @contextlib.contextmanager
 def _shared_run(procs: _Processes, experiment: str, params: dict, args: TrainArgs, resume: bool, force: bool, context: dict):
     """The main process opens the MLflow run; every process gets ('new' | 'resumed' | 'finished', run id)."""
-    with (_open_run(experiment, params, args.run_name, resume, force, context=context) if procs.main else contextlib.nullcontext((None, None))) as (run, status):
+    run_name = args.run_name or training_run_name(args.policy, args.size, args.method, args.dataset, args.seed)
+    with (_open_run(experiment, params, run_name, resume, force, context=context) if procs.main else contextlib.nullcontext((None, None))) as (run, status):
         shared = [status, run.info.run_id if run is not None else None]
         broadcast_object_list(shared)
         yield shared[0], shared[1]
@@ -604,6 +606,7 @@ def train(
         if procs.main:
             mlflow.log_metric("train/final_loss", state.losses[-1] if state.losses else float("nan"), step=args.steps)
             _log_loss_curve(state.losses)
+            register_training_run(run_id, args.policy, args.size, args.profile, args.method, args.identity(), args.dataset, args.init_from)
     accelerator.wait_for_everyone()
     final = work / "last" / "pretrained_model"
     return TrainResult(run_id, state.losses, final if final.exists() else None, log.steps_per_s, resumed_from)

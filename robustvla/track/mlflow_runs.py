@@ -16,6 +16,7 @@ import contextlib
 import hashlib
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
@@ -28,6 +29,15 @@ from robustvla.profiles import PROJECT_ROOT
 PARAMS_HASH_TAG = "robustvla.params_hash"
 KIND_TAG = "robustvla.kind"
 MAX_PARAM_LEN = 6000  # MLflow 3 param value limit
+DESCRIPTION_TAG = "mlflow.note.content"  # what mlflow ui shows as an experiment's description
+EXPERIMENT_DESCRIPTIONS = {
+    "demos": "Scripted-expert LIBERO demonstrations, one run per LeRobotDataset written (its params are the DemoConfig).",
+    "train": "Policy training runs (baseline and RobustVLA objectives), one per TrainArgs; a finished run registers its "
+             "checkpoint as a version of the model robustvla-<backbone>-<profile>, its dataset and base checkpoint as inputs.",
+    "eval": "Evaluation cells: one run per (policy version, suite, task, perturbation, env settings) with its paired "
+            "episodes' success rate, Wilson interval and per-episode table.",
+    "quickstart": "One random-action LIBERO episode, recorded to Rerun: checks the set-up end to end.",
+}
 
 
 def tracking_uri() -> str:
@@ -41,6 +51,30 @@ def _artifact_root(uri: str) -> str:
         db = Path(uri[len("sqlite:///") :])
         return (db.parent / "mlartifacts").resolve().as_uri()
     return os.environ.get("ROBUSTVLA_ARTIFACT_ROOT", "")
+
+
+def experiment_description(experiment: str) -> str:
+    """The description of ``robustvla/<profile>/<kind>`` (its kind's entry), or a generic one."""
+    parts = experiment.split("/")
+    kind, profile = (parts[2], parts[1]) if len(parts) == 3 and parts[0] == "robustvla" else (None, None)
+    base = EXPERIMENT_DESCRIPTIONS.get(kind, "robustvla runs.")
+    return f"{base} Profile: {profile}." if profile else base
+
+
+def training_run_name(policy: str, size: str, method: str, dataset: str, seed: int) -> str:
+    """A training run's readable name, e.g. ``pi0-small baseline libero_spatial t0-3 seed0``: the
+    suite and tasks read from a ``robustvla demos`` dataset's folder name, else the dataset's name.
+
+    >>> training_run_name("pi0", "small", "robustvla", "data/libero_spatial_t0-1-2-3_50ep_128px_fast_s0", 1)
+    'pi0-small robustvla libero_spatial t0-3 seed1'
+    """
+    name = Path(str(dataset).rstrip("/")).name
+    m = re.match(r"(?P<suite>.+?)_t(?P<tasks>\d+(?:-\d+)*)_\d+ep_", name)
+    if m:
+        tasks = [int(t) for t in m["tasks"].split("-")]
+        consecutive = len(tasks) > 2 and tasks == list(range(tasks[0], tasks[-1] + 1))
+        name = f"{m['suite']} t{tasks[0]}-{tasks[-1]}" if consecutive else f"{m['suite']} t{m['tasks']}"
+    return f"{policy}-{size} {method} {name} seed{seed}"
 
 
 def experiment_name(kind: str, profile: str) -> str:
@@ -58,10 +92,13 @@ def setup_mlflow(experiment: str | None = None, uri: str | None = None) -> str |
     if exp is None:
         root = _artifact_root(uri)
         exp_id = mlflow.create_experiment(
-            experiment, artifact_location=f"{root}/{experiment.replace('/', '_')}" if root else None
+            experiment, artifact_location=f"{root}/{experiment.replace('/', '_')}" if root else None,
+            tags={DESCRIPTION_TAG: experiment_description(experiment)},
         )
     else:
         exp_id = exp.experiment_id
+        if DESCRIPTION_TAG not in exp.tags:  # experiments made before descriptions existed
+            mlflow.MlflowClient().set_experiment_tag(exp_id, DESCRIPTION_TAG, experiment_description(experiment))
     mlflow.set_experiment(experiment_id=exp_id)
     return exp_id
 
