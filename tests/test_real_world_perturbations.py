@@ -285,3 +285,15 @@ def test_libero_scene_perturbations_are_refused_on_the_fr5():
             as_fr5_perturbations([name])
     with pytest.raises(ValueError, match="more than once"):
         as_fr5_perturbations(["environment/neon_light", "environment/neon_light"])
+
+
+def test_the_generic_stack_hands_an_fr5_env_to_its_own_wrappers():
+    from robustvla.envs.perturbed import wrap_perturbations
+    from robustvla.envs.toy import ToyCameraEnv
+
+    env = wrap_perturbations(FR5Env(task=0, resolution=64), ["environment/neon_light", "observation/gaussian"])
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    # the FR5's simulator-side perturbations have no LIBERO wrapper: refused, never ignored
+    with pytest.raises(ValueError, match="valid on LIBERO"):
+        wrap_perturbations(ToyCameraEnv(), ["environment/neon_light"])

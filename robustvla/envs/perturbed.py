@@ -113,9 +113,18 @@ def wrap_perturbations(
         >>> env.step(np.zeros(7))[4]["executed_action"].round(2).tolist()[:2]
         [0.03, 0.03]
     """
+    from robustvla.envs.fr5.env import FR5Env  # the FR5 package imports this module
+
+    if isinstance(env.unwrapped, FR5Env):  # the FR5 twin has its own simulator-side wrappers
+        from robustvla.envs.fr5.perturbed import wrap_fr5_perturbations
+
+        return wrap_fr5_perturbations(env, perturbations, level=level)
     perts = as_perturbations(perturbations, level)
     by = {m: [p for p in perts if p.modality == m] for m in P.MODALITIES}
     kinds = {p.name: p for p in by["environment"]}
+    unknown = sorted(set(kinds) - {OBJECTS, FORCE, LIGHTING})
+    if unknown:
+        raise ValueError(f"environment perturbations {unknown} have no LIBERO wrapper; valid on LIBERO: {sorted((OBJECTS, FORCE, LIGHTING))}")
     objects = kinds.get(OBJECTS)
     if objects is not None and objects.n > 0:
         env = AddDistractors(env, objects, scene_seed=scene_seed, pool=distractor_pool,

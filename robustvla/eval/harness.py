@@ -50,9 +50,9 @@ from robustvla.eval.stats import wilson_interval
 from robustvla.profiles import PROJECT_ROOT
 
 EXECUTORS = ("process", "ray")
-BYOVLA_PREFIX = "byovla:"  # a policy spec byovla:<policy>: BYOVLA (robustvla.baselines.byovla) around <policy>
 OUTCOMES = ("success", "failure", "error")
 EPISODE_FIELDS = ("index", "init_state", "seed", "outcome", "success", "length", "failure_reason", "error", "policy_seconds", "env_seconds", "n_queries", "perturbations")
+BYOVLA_PREFIX = "byovla:"  # a policy spec byovla:<policy>: BYOVLA (robustvla.baselines.byovla) around <policy>
 
 
 class PolicyLoadError(ValueError):
@@ -197,6 +197,7 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
         out.update(res.summary())
         out["outcome"] = "success" if res.success else "failure"
         out.update(getattr(env.unwrapped, "timers", {}))
+        out.update(getattr(policy, "episode_counters", {}))  # e.g. undecodable action tokens of the AR backbones
         out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
     except Exception as err:  # not a policy failure (the env turns sim instability into one): an error
         _CACHE.pop(("env", cell.suite, cell.task, cell.env), None)
