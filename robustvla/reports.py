@@ -6,8 +6,9 @@ Committed data, per notebook:
 - ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell) -> ``fig3a_noise_sweep.png``;
 - ``03_training_dynamics``: ``training_dynamics_<method>.csv`` (metrics by step) ->
   ``fig12_training_dynamics.png``;
-- ``04_table1``: ``table1[_<method>]_episodes.csv``, ``_training.csv`` and ``_run.json``
-  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1[_<method>].md`` and ``.png``.
+- ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
+  ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
+  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -68,12 +69,10 @@ def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
 
 
 def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:
-    stems = sorted(f.name.removesuffix("_run.json") for f in out_dir.glob("table1*_run.json"))
-    paths = []
-    for stem in stems:
-        report = write_table1_report(Table1Run.load(out_dir, stem), out_dir)
-        paths += [report, report.with_suffix(".png")]
-    return paths
+    if not (out_dir / f"{Table1Run.stem}_run.json").exists():
+        return []
+    report = write_table1_report(Table1Run.load(out_dir), out_dir)
+    return [report, report.with_suffix(".png")]
 
 
 REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1}

@@ -66,15 +66,24 @@ def _check_training_dynamics(out, prof):
 
 
 def _check_table1(out, prof):
-    from robustvla.eval.table1 import Table1Run, write_table1_report
+    from robustvla.eval.table1 import Table1Run, table1_columns, write_table1_report
 
     report = (out / "table1.md").read_text()
-    rows = _table_rows(report.split("## The table")[1])
-    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |") and rows[-1].startswith("| **all 17 perturbations** |")
+    rows = _table_rows(report.split("## The table")[1].split("\n## ")[0])
+    assert len(rows) == 18 + 4 + 1 + 1 and rows[0].startswith("| clean |") and rows[-2].startswith("| **unseen (force, objects, lighting)** |")
+    assert rows[-1].startswith("| **all 17 perturbations** |")
+    run = Table1Run.load(out)
+    assert [c.label for c in run.columns] == [c.label for c in table1_columns(prof)]  # the seven columns and the second seeds, in the paper's order
+    evaluated = [c for c in run.columns if c.evaluated]
+    assert {"pi0", "RobustVLA", "w/o UCB", "pi0 (seed 1)"} <= {c.label for c in evaluated}
+    for c in run.columns:  # a column the harness cannot build yet (BYOVLA before its wrapper lands) is shown, not dropped
+        assert c.evaluated or f"| {c.label} | {c.method} |" in report and c.status.startswith("not yet evaluated")
     eps = pd.read_csv(out / "table1_episodes.csv")
-    assert len(eps) == 18 * len(prof.tasks) * 2 * prof.table1_episodes
-    assert (out / "table1.png").stat().st_size > 1000
-    write_table1_report(Table1Run.load(out, "table1"), out)  # what reproduce --from-committed does
+    assert len(eps) == 18 * len(prof.tasks) * sum(c.episodes for c in evaluated) and set(eps.outcome) <= {"success", "failure", "error"}
+    assert set(eps.policy) == {c.label for c in evaluated} and eps.checkpoint.notna().all() and eps.run.notna().all()
+    assert "A method difference smaller than the seed spread" in report or "seed spread is unknown" in report
+    assert (out / "table1.png").stat().st_size > 1000 and (out / "table1_budget.csv").exists()
+    write_table1_report(Table1Run.load(out), out)  # what reproduce --from-committed does
     assert (out / "table1.md").read_text() == report
 
 

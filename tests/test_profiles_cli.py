@@ -49,7 +49,7 @@ def test_cli_errors_are_clear(capsys):
     assert "unknown profile 'huge'; valid profiles: smoke, cpu, paper" in capsys.readouterr().err
     assert main(["reproduce", "--profile", "smoke", "--notebooks", "04_table1", "-p", "methd=dr"]) == 2
     err = capsys.readouterr().err
-    assert "04_table1 has no parameters ['methd']" in err and "'method'" in err
+    assert "04_table1 has no parameters ['methd']" in err and "'columns'" in err
     assert main(["reproduce", "--profile", "smoke", "-p", "method"]) == 2
     assert "not NAME=VALUE" in capsys.readouterr().err
     assert main(["eval", "--episodes", "many"]) == 2
@@ -137,19 +137,20 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
 def test_reproduce_from_committed_rebuilds_what_has_data_and_skips_the_rest(tmp_path, capsys):
     import pandas as pd
 
-    from robustvla.eval.table1 import Table1Run
+    from robustvla.eval.table1 import Table1Column, Table1Run
 
     rows = [{"policy": pol, "suite": "libero_spatial", "task": 0, "perturbation": p, "index": 0, "seed": 1, "init_state": 0, "success": ok, "length": 9,
-             "failure_reason": None, "error": None, "outcome": "success" if ok else "failure"} for pol, p, ok in (("A", "clean", True), ("B", "clean", True), ("A", "action/gaussian", False), ("B", "action/gaussian", True))]
+             "failure_reason": None, "error": None, "outcome": "success" if ok else "failure"} for pol, p, ok in (("pi0", "clean", True), ("RobustVLA", "clean", True), ("pi0", "action/gaussian", False), ("RobustVLA", "action/gaussian", True))]
     training = pd.DataFrame([{"policy": "pi0 baseline", "run": "r", "start": "scratch", "method": "baseline", "steps": 20, "lr": 3e-4, "warmup": 2, "min_lr": 3e-5, "minutes": 0.1, "steps_per_s": 6.0, "losses": "clean 0.5", "pulls": ""}])
     (tmp_path / "smoke").mkdir()
-    Table1Run(profile="smoke", method="robustvla", baseline="mlflow:b", control="A", robust="B", suite="libero_spatial", tasks=[0], episodes=1, episodes_parameter=None,
-              finetune_steps=4, finetune_lr=1e-4, machine="m", episode_rows=pd.DataFrame(rows), training=training).save(tmp_path / "smoke")
+    columns = [Table1Column("pi0", "baseline", 1, spec="mlflow:a", run="a", status="evaluated"), Table1Column("RobustVLA", "robustvla", 1, spec="mlflow:b", run="b", status="evaluated")]
+    Table1Run(profile="smoke", baseline="mlflow:base", suite="libero_spatial", tasks=[0], finetune_steps=4, finetune_lr=1e-4, machine="m", parameters={}, columns=columns,
+              episode_rows=pd.DataFrame(rows), training=training, budget=pd.DataFrame()).save(tmp_path / "smoke")
     assert main(["reproduce", "--profile", "smoke", "--reports-dir", str(tmp_path), "--from-committed"]) == 0
     out = capsys.readouterr().out
     assert "00_quickstart: skipped" in out and "01_perturbations: skipped" in out and "02_noise_sweep: skipped (no committed data yet" in out
     assert "04_table1: rebuilt table1.md, table1.png" in out
-    assert "| action/gaussian | 1 | 0% [" in (tmp_path / "smoke" / "table1.md").read_text()
+    assert "| action/gaussian | 0% [0, 79] | 100% [21, 100] |" in (tmp_path / "smoke" / "table1.md").read_text()
     assert (tmp_path / "smoke" / "table1.png").stat().st_size > 1000
 
 

@@ -1,14 +1,17 @@
-"""Table 1's paired comparison: rates, intervals, McNemar and averages from stored episodes."""
+"""Table 1: the two-policy paired table from stored episodes, the seven-column statistics on
+synthetic episode tables, the budget check, and the report rebuilt from its committed CSVs."""
 
 from __future__ import annotations
 
 import json
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from robustvla.eval.harness import cell_dir
 from robustvla.eval.specs import Cell
-from robustvla.eval.stats import mcnemar_exact
+from robustvla.eval.stats import holm, mcnemar_exact, paired_proportion_difference, wilson_interval
 from robustvla.eval.table1 import paired_table, table1_config, table1_markdown
 
 
@@ -90,26 +93,179 @@ def test_training_summary_reads_the_runs(mlflow_store):
     assert "| rvla | `" in md and "Input-perturbation arms drawn by rvla over its 20 steps (by the UCB balancer): shift 15 (75%)" in md
 
 
-def test_table1_report_is_rebuilt_from_its_saved_run_alone(tmp_path):
-    """A report written from a sweep's episodes and one rebuilt from the saved CSV/JSON files
-    (what ``reproduce --from-committed`` does) are the same text, and the figure is redrawn."""
-    import pandas as pd
+def _episodes(outcomes: dict[str, dict[str, list[str]]], tasks=(0,)) -> pd.DataFrame:
+    """A synthetic episode table: column label -> perturbation -> outcomes by episode index
+    (s = success, f = failure, e = error), the same on every task."""
+    rows = []
+    for col, by in outcomes.items():
+        for pert, outs in by.items():
+            for t in tasks:
+                for i, o in enumerate(outs):
+                    rows.append({"policy": col, "method": col.lower(), "train_seed": 0, "run": "r-" + col, "checkpoint": "c-" + col, "suite": "libero_spatial", "task": t,
+                                 "perturbation": pert, "index": i, "init_state": i, "seed": 1000 + i, "outcome": {"s": "success", "f": "failure", "e": "error"}[o],
+                                 "length": 10, "failure_reason": "max_steps" if o == "f" else None, "error": "KeyError: 'x'" if o == "e" else None})
+    return pd.DataFrame(rows)
 
-    from robustvla.eval.sweep import episode_table
-    from robustvla.eval.table1 import Table1Run, write_table1_report
 
-    outs = {"A": {("clean", 0): [1, 1, 0], ("action/gaussian", 0): [0, 0, 1]}, "B": {("clean", 0): [1, 1, 1], ("action/gaussian", 0): [1, 0, 1]}}
-    cells = [_store(tmp_path / "results", pol, p, t, o) for pol, by in outs.items() for (p, t), o in by.items()]
+def test_wilson_bounds_match_the_closed_form():
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(1.959963984540054**2 / (10 + 1.959963984540054**2))  # 0.2775
+    lo, hi = wilson_interval(5, 10)
+    assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+
+
+def test_holm_is_step_down_and_monotone():
+    adjusted = holm([0.01, 0.04, 0.03, 0.005, float("nan"), 0.9])
+    # sorted 0.005, 0.01, 0.03, 0.04, 0.9 (m = 5): x5, x4, x3 (then the running maximum), x2, x1
+    assert adjusted[:4] == pytest.approx([0.04, 0.09, 0.09, 0.025]) and np.isnan(adjusted[4]) and adjusted[5] == pytest.approx(0.9)
+    assert holm([0.5, 0.6])[1] == 1.0  # capped at 1
+
+
+def _pairs(both, b_only, a_only, neither):
+    a = [1] * both + [0] * b_only + [1] * a_only + [0] * neither
+    b = [1] * both + [1] * b_only + [0] * a_only + [0] * neither
+    return np.array(a, bool), np.array(b, bool)
+
+
+def test_paired_difference_interval_is_newcombes():
+    d = paired_proportion_difference(*_pairs(36, 12, 2, 0))  # Newcombe (1998), Table II example (a), method 10
+    assert d["diff"] == pytest.approx(0.2) and d["ci_low"] == pytest.approx(0.0569, abs=1e-4) and d["ci_high"] == pytest.approx(0.3404, abs=1e-4)
+    flipped = paired_proportion_difference(*_pairs(36, 12, 2, 0)[::-1])
+    assert flipped["diff"] == pytest.approx(-0.2) and flipped["ci_low"] == pytest.approx(-d["ci_high"]) and flipped["ci_high"] == pytest.approx(-d["ci_low"])
+    wide = paired_proportion_difference(*_pairs(6, 8, 4, 2))
+    assert wide["ci_low"] < 0 < wide["diff"] < wide["ci_high"] and np.isnan(paired_proportion_difference([], [])["diff"])
+
+
+def test_columns_pair_on_common_indices_and_errors_are_left_out():
+    from robustvla.eval.table1_stats import column_rates, paired_comparisons
+
+    eps = _episodes({"pi0": {"clean": list("sssfffsfsf"), "action/bias": list("ffffffffff")},
+                     "DR": {"clean": list("ssess"), "action/bias": list("sssss")}})  # DR: 5 episodes, one errored
+    rates = column_rates(eps, ["pi0", "DR"]).set_index(["row", "policy"])
+    assert rates.loc[("clean", "DR")].episodes == 4 and rates.loc[("clean", "DR")].errors == 1 and rates.loc[("clean", "DR")].rate == 1.0
+    assert rates.loc[("clean", "pi0")].episodes == 10 and rates.loc[("clean", "pi0")].rate == 0.5
+    v = paired_comparisons(eps, [("pi0", "DR")]).set_index("row")
+    clean = v.loc["clean"]  # pairs on indices 0, 1, 3, 4 (2 errored in DR; 5..9 only pi0 ran)
+    assert clean.pairs == 4 and clean.a_rate == 0.5 and clean.b_rate == 1.0 and (clean.a_only, clean.b_only) == (0, 2)
+    assert v.loc["action/bias"].pairs == 5 and v.loc["action/bias"].b_only == 5 and v.loc["action/bias"].p == pytest.approx(0.0625)
+    assert v.loc["all 1 perturbations"].pairs == v.loc["average action"].pairs == 5  # clean is in no average
+
+
+def test_statistics_holm_over_the_per_row_tests_and_the_unseen_rows():
+    from robustvla.eval.table1_stats import UNSEEN_ROW, table1_rows, table1_statistics
+
+    perts = ["clean", "action/bias", "environment/external_force", "environment/lighting", "instruction/lexical"]
+    good, bad = list("ssssssssss"), list("ffffffffff")
+    eps = _episodes({"pi0": {p: bad for p in perts}, "RobustVLA": {p: good for p in perts}, "w/o UCB": {p: bad for p in perts},
+                     "pi0 (seed 1)": {p: list("sffff") for p in perts}})
+    rows = table1_rows(perts)
+    assert [r[0] for r in rows] == perts + ["average action", "average environment", "average instruction", UNSEEN_ROW, "all 4 perturbations"]
+    assert dict((r[0], r[2]) for r in rows)[UNSEEN_ROW] == ("environment/external_force", "environment/lighting")
+    s = table1_statistics(eps, ["pi0", "w/o UCB", "RobustVLA", "pi0 (seed 1)"], "pi0", "RobustVLA", {"pi0": "pi0 (seed 1)"})
+    per_row = s.versus_control[s.versus_control.kind == "row"]
+    assert len(per_row) == 2 * 5 and s.versus_control[s.versus_control.kind != "row"].p_holm.isna().all()  # the second seed is no method
+    rv = per_row[per_row.b == "RobustVLA"]
+    assert np.allclose(rv.p, 2 * 0.5**10) and np.allclose(rv.p_holm, 10 * 2 * 0.5**10)  # 5 equal p-values first of 10
+    assert (per_row[per_row.b == "w/o UCB"].p_holm == 1.0).all()
+    assert set(s.versus_robust.a) == {"w/o UCB"} and set(s.versus_robust.kind) == {"average", "unseen", "all"}
+    seeds = s.seeds[s.seeds.kind == "all"].iloc[0]
+    assert seeds.pairs == 4 * 5 and seeds["diff"] == pytest.approx(0.2) and s.seed_spread() == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="unknown perturbations"):
+        table1_rows(["clean", "action/nope"])
+
+
+def test_budget_check_reads_the_last_two_blocks():
+    from robustvla.robust.history import budget_check
+
+    steps = np.arange(10, 4001, 10)
+    h = pd.DataFrame({"clean": 0.2, "in": np.where(steps > 3000, 0.404, 0.4), "out": np.where(steps > 3000, 0.33, 0.3)}, index=steps)
+    # arm a gets every pull up to step 2000, then half of them in (2000, 3000], then a quarter in (3000, 4000]
+    h["pulls_a"] = np.where(steps <= 2000, steps, np.where(steps <= 3000, 2000 + (steps - 2000) / 2, 2500 + (steps - 3000) / 4))
+    h["pulls_b"] = steps - h["pulls_a"]
+    r = budget_check(h, block=1000)
+    assert r["in_change"] == pytest.approx(0.01) and r["out_change"] == pytest.approx(0.1) and r["arm_tv"] == pytest.approx(0.25) and r["enough"] is False
+    calm = budget_check(h[["clean", "in"]], block=1000)
+    assert calm["enough"] is True and np.isnan(calm["out_change"]) and np.isnan(calm["arm_tv"])
+    assert budget_check(h[["clean"]], block=1000)["enough"] is None  # the clean objective: nothing to check
+    short = budget_check(h.loc[:1500], block=1000)
+    assert short["enough"] is None and "fewer than two blocks" in short["note"]
+
+
+def test_table1_columns_follow_the_paper_and_add_the_second_seeds():
+    from robustvla.eval.table1 import seed_pairs, table1_columns
+
+    cols = table1_columns("cpu")
+    assert [c.label for c in cols] == ["pi0", "DR", "BYOVLA", "w/o in", "w/o out", "w/o UCB", "RobustVLA", "pi0 (seed 1)", "RobustVLA (seed 1)"]
+    assert [c.episodes for c in cols] == [10, 5, 5, 5, 10, 10, 10, 5, 5] and cols[-1].train_seed == 1 and cols[-1].method == "robustvla"
+    assert seed_pairs(cols) == {"pi0": "pi0 (seed 1)", "RobustVLA": "RobustVLA (seed 1)"}
+    assert [c.label for c in table1_columns("smoke", ["pi0", "w/o UCB"], seeds=[0])] == ["pi0", "w/o UCB"]
+    assert [c.label for c in table1_columns("smoke")] == ["pi0", "BYOVLA", "w/o UCB", "RobustVLA", "pi0 (seed 1)", "RobustVLA (seed 1)"]  # CI keeps 4 of 7
+    with pytest.raises(ValueError, match="valid: pi0, DR, BYOVLA"):
+        table1_columns("smoke", ["pi0", "w/o nothing"])
+    with pytest.raises(ValueError, match="needs its control column"):
+        table1_columns("smoke", ["RobustVLA"])
+
+
+def _synthetic_run():
+    from robustvla.eval.table1 import Table1Column, Table1Run, table1_columns
+
+    cols = table1_columns("cpu")
+    outcomes = {}
+    rng = np.random.default_rng(0)
+    perts = ["clean", "action/bias", "observation/shift", "environment/lighting"]
+    for c in cols:
+        if c.label == "BYOVLA":
+            continue
+        p = {"pi0": 0.5, "RobustVLA": 0.7}.get(c.label.split(" (")[0], 0.6)
+        outcomes[c.label] = {pert: ["e" if (pert, i, c.label) == ("clean", 1, "DR") else ("s" if rng.random() < p else "f") for i in range(c.episodes)] for pert in perts}
+    eps = _episodes(outcomes, tasks=(0, 1))
+    columns = [Table1Column(**{**c.__dict__, "spec": f"mlflow:r-{c.label}", "run": f"r-{c.label}", "status": "evaluated" if c.label in outcomes else "not yet evaluated (unknown wrapper)"}) for c in cols]
     training = pd.DataFrame([{"policy": "pi0 baseline", "run": "r0", "start": "scratch", "method": "baseline", "steps": 100, "lr": 3e-4, "warmup": 10, "min_lr": 3e-5,
                               "minutes": 1.5, "steps_per_s": 6.0, "losses": "clean 0.500", "pulls": ""}])
-    run = Table1Run(profile="smoke", method="dr", baseline="mlflow:base", control="A", robust="B", suite="libero_spatial", tasks=[0], episodes=3,
-                    episodes_parameter=3, finetune_steps=4, finetune_lr=1e-4, machine="a test machine", episode_rows=episode_table(tmp_path / "results", cells), training=training)
+    budget = pd.DataFrame([{"policy": "RobustVLA", "method": "robustvla", "run": "r-RobustVLA", "steps": 5000, "block": 1000, "in_change": 0.02, "out_change": 0.01,
+                            "arm_tv": 0.05, "clean_change": 0.01, "enough": True, "note": ""},
+                           {"policy": "pi0", "method": "baseline", "run": "r-pi0", "steps": 5000, "block": 1000, "in_change": float("nan"), "out_change": float("nan"),
+                            "arm_tv": float("nan"), "clean_change": 0.01, "enough": None, "note": "no robust term (L_in, L_out or arm pulls) logged"}])
+    return Table1Run(profile="smoke", baseline="mlflow:base", suite="libero_spatial", tasks=[0, 1], finetune_steps=5000, finetune_lr=1e-4, machine="a test machine",
+                     parameters={"columns": None}, columns=columns, episode_rows=eps, training=training, budget=budget)
+
+
+def test_table1_report_is_rebuilt_from_its_committed_csvs_alone(tmp_path):
+    """A report written from the episode rows and one rebuilt from the saved CSV/JSON files
+    (what ``reproduce --from-committed`` does) are the same text, and the figure is redrawn."""
+    from robustvla.eval.table1 import Table1Run, write_table1_report
+
+    run = _synthetic_run()
     first, second = tmp_path / "first", tmp_path / "second"
     first.mkdir(), second.mkdir()
     written = write_table1_report(run, first).read_text()
     saved = run.save(second)
-    assert [p.name for p in saved] == ["table1_dr_episodes.csv", "table1_dr_training.csv", "table1_dr_run.json"]
-    rebuilt = write_table1_report(Table1Run.load(second, "table1_dr"), second)
-    assert rebuilt.read_text() == written and (second / "table1_dr.png").stat().st_size > 1000
-    assert "# Table 1 (profile `smoke`, ablation dr)" in written and "-p method=dr -p episodes=3" in written
-    assert "| action/gaussian | 3 | 33% [" in written and "Input-perturbation arms" not in written  # the empty pulls stay empty
+    assert [p.name for p in saved] == ["table1_episodes.csv", "table1_training.csv", "table1_budget.csv", "table1_run.json"]
+    csv = pd.read_csv(saved[0])
+    assert list(csv.columns)[:12] == ["policy", "method", "train_seed", "run", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome"]
+    assert len(csv) == 2 * 4 * (10 + 5 + 5 + 10 + 10 + 10 + 5 + 5)  # tasks x rows x episodes of the evaluated columns
+    rebuilt = write_table1_report(Table1Run.load(second), second)
+    assert rebuilt.read_text() == written and (second / "table1.png").stat().st_size > 1000
+    assert "| perturbation | pi0 | DR | w/o in | w/o out | w/o UCB | RobustVLA | pi0 (seed 1) | RobustVLA (seed 1) |" in written
+    assert "Not yet evaluated: BYOVLA (unknown wrapper)." in written and "| BYOVLA | byovla | 0 | 5 |" in written
+    assert "A method difference smaller than the seed spread" in written and "Holm's correction" in written
+    assert "Errored episodes (never in a rate): DR 2." in written and " (2 err) |" in written  # clean, index 1, on both tasks
+    assert "| RobustVLA | 5,000 | 1,000 | 2.0% | 1.0% | 0.050 | 1.0% | yes |" in written and "| pi0 | 5,000 | 1,000 | - | - | - | 1.0% | n/a (no robust term" in written
+    assert "| **unseen (force, objects, lighting)** |" in written and "| RobustVLA - DR |" in written and "| pi0 (seed 1) - pi0 |" in written
+
+
+def test_report_numbers_are_the_episode_tables(tmp_path):
+    """The report's pooled pi0-vs-RobustVLA numbers are the paired statistics of the CSV's rows."""
+    from robustvla.eval.table1 import Table1Run, table1_statistics_of
+
+    run = _synthetic_run()
+    run.save(tmp_path)
+    eps = pd.read_csv(tmp_path / "table1_episodes.csv")
+    done = eps[eps.outcome != "error"]
+    a = done[(done.policy == "pi0") & (done.perturbation != "clean")].set_index(["task", "perturbation", "index"]).outcome == "success"
+    b = done[(done.policy == "RobustVLA") & (done.perturbation != "clean")].set_index(["task", "perturbation", "index"]).outcome == "success"
+    a, b = a.align(b, join="inner")
+    expected = paired_proportion_difference(a.to_numpy(), b.to_numpy())
+    v = table1_statistics_of(Table1Run.load(tmp_path)).versus_control
+    row = v[(v.b == "RobustVLA") & (v.kind == "all")].iloc[0]
+    assert row.pairs == expected["n"] == 2 * 3 * 10 and row["diff"] == pytest.approx(expected["diff"]) and row.low == pytest.approx(expected["ci_low"])

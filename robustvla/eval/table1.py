@@ -1,15 +1,24 @@
-"""The paper's Table 1 as a paired comparison: two policies under clean + the 17 perturbations.
+"""The paper's Table 1: its seven columns under one protocol, and the two-policy paired table.
 
-``table1_config(profile, policies)`` is the sweep (every policy on the same paired episodes:
-episode ``i`` of a (task, perturbation) cell has the same init state and perturbation draws for
-both). ``paired_table(root, cells, a, b)`` gives one row per perturbation with each policy's
-success rate over tasks and its Wilson 95% interval, the difference ``b - a`` and the exact
-McNemar test on the paired episodes, then per-modality rows and the row over all 17 (clean is
-left out of the averages, as in the paper). ``table1_markdown`` writes it as a report.
+Seven columns (:func:`table1_columns`, the profile's :meth:`Profile.table1_columns`): every
+trained column is the shared baseline fine-tuned with its method and seed
+(:func:`table1_policies`), BYOVLA wraps the control at run time; each column's sweep is clean +
+the 17 perturbations at their paper defaults (:func:`column_sweep`, :func:`run_table1_sweeps`),
+episode ``i`` of a row being the same episode in every column. :func:`table1_episode_rows` is one
+row per episode (``table1_episodes.csv``); :class:`Table1Run` saves and loads what the report is
+made from, and :func:`write_table1_report` computes every number from the episode rows
+(:mod:`robustvla.eval.table1_stats`), writes the markdown (:mod:`robustvla.eval.table1_report`)
+and the figure (:func:`robustvla.plots.table1_figure`).
+
+Two policies: ``paired_table(root, cells, a, b)`` gives one row per perturbation with each
+policy's success rate over tasks and its Wilson 95% interval, the difference ``b - a`` and the
+exact McNemar test on the paired episodes, then per-modality rows and the row over all 17;
+``table1_markdown`` writes it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -20,6 +29,8 @@ import pandas as pd
 from robustvla.eval.stats import mcnemar_exact, wilson_interval
 from robustvla.eval.sweep import SweepConfig, build_cells, episode_table, profile_sweep_defaults
 from robustvla.perturbations import MODALITIES
+from robustvla.eval.table1_report import table1_report
+from robustvla.eval.table1_stats import table1_statistics
 from robustvla.plots import table1_figure
 from robustvla.profiles import get_profile
 
@@ -184,112 +195,222 @@ def table1_verdict(table: pd.DataFrame, a_label: str, b_label: str, alpha: float
 
 
 TRAINING_TEXT = ("policy", "run", "start", "method", "losses", "pulls")  # the text columns of training_summary
-CONTROL_LABEL = "pi0 (clean fine-tune)"  # policy a of every Table 1 report: the matched clean fine-tune
+CONTROL_LABEL = "pi0"  # the reference column: the baseline fine-tuned with the clean objective
+ROBUST_LABEL = "RobustVLA"
+SEEDED_METHODS = ("baseline", "robustvla")  # the methods trained with every seed of Profile.table1_seeds
+BYOVLA_PREFIX = "byovla:"  # BYOVLA is a run-time wrapper of the control policy, not a trained model
+EPISODE_COLUMNS = ("policy", "method", "train_seed", "run", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome",
+                   "length", "failure_reason", "error")  # table1_episodes.csv, one row per episode
+NOT_EVALUATED = "not yet evaluated"
+
+
+@dataclass
+class Table1Column:
+    """One column of Table 1: a method, its training seed and its paired episodes per (task, row)."""
+
+    label: str  # as in the paper (pi0, DR, BYOVLA, w/o in, w/o out, w/o UCB, RobustVLA), "<label> (seed <s>)" for a second seed
+    method: str  # the training method (robustvla.robust.methods), or "byovla"
+    episodes: int  # paired episodes per (task, row)
+    train_seed: int = 0
+    spec: str = ""  # the policy spec the harness evaluates (mlflow:<run id>, byovla:<spec>); "" until trained
+    run: str = ""  # the MLflow training run (BYOVLA: the control's)
+    status: str = NOT_EVALUATED  # "evaluated", or "not yet evaluated (why)"
+
+    @property
+    def evaluated(self) -> bool:
+        return self.status == "evaluated"
+
+
+def seed_label(label: str, seed: int) -> str:
+    return f"{label} (seed {seed})"
+
+
+def table1_columns(profile, labels: list[str] | None = None, seeds: list[int] | None = None) -> list[Table1Column]:
+    """The profile's Table 1 columns (:meth:`Profile.table1_columns`, the paper's order), only
+    ``labels`` when given (default: the profile's ``table1_column_labels``, None for all), then
+    one extra column per further training seed (``seeds``, default the profile's
+    ``table1_seeds``) of pi0 and RobustVLA at ``table1_seed_episodes``."""
+    prof = get_profile(profile)
+    labels = labels if labels is not None else (list(prof.table1_column_labels) if prof.table1_column_labels else None)
+    base = [Table1Column(label, method, episodes, seeds[0] if seeds else prof.table1_seeds[0]) for label, method, episodes in prof.table1_columns()]
+    valid = [c.label for c in base]
+    if labels is not None:
+        unknown = [lab for lab in labels if lab not in valid]
+        if unknown or not labels:
+            raise ValueError(f"unknown Table 1 columns {unknown or labels}; valid: {', '.join(valid)}")
+        base = [c for c in base if c.label in labels]
+    if CONTROL_LABEL not in [c.label for c in base]:
+        raise ValueError(f"Table 1 needs its control column {CONTROL_LABEL!r}; got {[c.label for c in base]}")
+    extra_seeds = list(seeds if seeds is not None else prof.table1_seeds)[1:]
+    extra = [Table1Column(seed_label(c.label, s), c.method, prof.table1_seed_episodes, s) for s in extra_seeds for c in base if c.method in SEEDED_METHODS]
+    return base + extra
+
+
+def seed_pairs(columns: list[Table1Column]) -> dict[str, str]:
+    """First-seed column label -> the label of each further seed's column (one per method)."""
+    first = {(c.method): c for c in columns if "(seed " not in c.label}
+    return {first[c.method].label: c.label for c in columns if "(seed " in c.label and c.method in first}
+
+
+def table1_policies(profile, columns: list[Table1Column], progress: bool = True) -> list[Table1Column]:
+    """The columns with their policy specs: every trained column is the shared baseline
+    fine-tuned with its method and seed (:func:`robustvla.pipeline.finetuned_policy`, trained
+    when missing); BYOVLA wraps the control (``byovla:<control spec>``) at run time."""
+    from robustvla import pipeline
+
+    prof = get_profile(profile)
+    out = []
+    for c in columns:
+        if c.method == "byovla":
+            control = pipeline.finetuned_policy(prof, "baseline", progress=progress, seed=prof.table1_seeds[0])
+            spec, run = BYOVLA_PREFIX + control, control.removeprefix("mlflow:")
+        else:
+            spec = pipeline.finetuned_policy(prof, c.method, progress=progress, seed=c.train_seed)
+            run = spec.removeprefix("mlflow:")
+        out.append(dataclasses.replace(c, spec=spec, run=run))
+    return out
+
+
+def column_sweep(profile, column: Table1Column, workers: int | None = None) -> SweepConfig:
+    """The sweep of one column: clean + the 17 perturbations at their paper defaults on the
+    profile's tasks, ``column.episodes`` paired episodes per cell (episode ``i`` of a row has the
+    same init state and seed in every column: :meth:`robustvla.eval.specs.Cell.episode`)."""
+    return table1_config(profile, [column.spec], episodes=column.episodes, workers=workers)
+
+
+def run_table1_sweeps(profile, columns: list[Table1Column], root: Path | None = None, workers: int | None = None, progress: bool = True) -> list[Table1Column]:
+    """Run (or resume) every column's sweep; returns the columns with their ``status``. A column
+    whose policy the harness cannot build (e.g. a wrapper it does not know yet) is
+    ``not yet evaluated (<why>)`` and the other columns go on."""
+    from robustvla.eval.harness import PolicyLoadError, policy_version
+    from robustvla.eval.sweep import run_sweep
+
+    out = []
+    for c in columns:
+        if not c.spec:
+            out.append(dataclasses.replace(c, status=f"{NOT_EVALUATED} (no policy)"))
+            continue
+        try:
+            policy_version(c.spec)
+            run_sweep(column_sweep(profile, c, workers), root=root, progress=progress)
+        except PolicyLoadError as err:
+            out.append(dataclasses.replace(c, status=f"{NOT_EVALUATED} ({str(err).splitlines()[0]})"))
+            continue
+        out.append(dataclasses.replace(c, status="evaluated"))
+    return out
+
+
+def table1_episode_rows(profile, columns: list[Table1Column], root: Path) -> pd.DataFrame:
+    """One row per stored episode of the evaluated columns (:data:`EPISODE_COLUMNS`): ``policy``
+    is the column label, ``run`` its MLflow training run, ``checkpoint`` the policy version the
+    results are keyed by, ``outcome`` success / failure / error."""
+    from robustvla.eval.harness import episode_outcome, load_episodes
+
+    rows = []
+    for c in columns:
+        if not c.evaluated:
+            continue
+        for cell in build_cells(column_sweep(profile, c)):
+            for ep in load_episodes(cell, root):
+                rows.append({"policy": c.label, "method": c.method, "train_seed": c.train_seed, "run": c.run, "checkpoint": cell.policy_version, "suite": cell.suite,
+                             "task": cell.task, "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed")}, "outcome": episode_outcome(ep),
+                             "length": ep.get("length"), "failure_reason": ep.get("failure_reason"), "error": (ep.get("error") or "").splitlines()[0] if ep.get("error") else None})
+    return pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
+
+
+def budget_table(columns: list[Table1Column], block: int) -> pd.DataFrame:
+    """:func:`robustvla.robust.history.run_budget_check` of every trained column's run."""
+    from robustvla.robust.history import run_budget_check
+
+    return pd.DataFrame([{"policy": c.label, "method": c.method, "run": c.run, **run_budget_check(c.run, block)} for c in columns if c.run and c.method != "byovla"])
+
+
+def budget_block(profile) -> int:
+    """The budget check's block: 1,000 steps, or half the fine-tune when that is shorter (smoke)."""
+    from robustvla.robust.history import BUDGET_BLOCK
+
+    return max(1, min(BUDGET_BLOCK, get_profile(profile).finetune_steps // 2))
 
 
 @dataclass
 class Table1Run:
-    """What a Table 1 report is made from. :meth:`save` writes it beside the report
-    (``<stem>_episodes.csv``, ``<stem>_training.csv``, ``<stem>_run.json``), so the report and its
-    figure can be rebuilt from those files alone, with no simulation (:meth:`load`)."""
+    """What the Table 1 report is made from. :meth:`save` writes it beside the report
+    (``table1_episodes.csv``, ``table1_training.csv``, ``table1_budget.csv``, ``table1_run.json``),
+    so the report and its figure are rebuilt from those files alone, with no simulation
+    (:meth:`load`, then :func:`write_table1_report`)."""
 
     profile: str
-    method: str  # the robust method compared with the matched clean fine-tune
-    baseline: str  # mlflow:<run id> of the clean pi0 that both fine-tunes start from
-    control: str  # policy a: the baseline fine-tuned with the clean objective
-    robust: str  # policy b: the baseline fine-tuned with `method`
+    baseline: str  # mlflow:<run id> of the clean pi0 every column starts from
     suite: str
     tasks: list[int]
-    episodes: int  # paired episodes per task and row
-    episodes_parameter: int | None  # the notebook's `episodes` parameter (None: the profile's), for the reproduce line
     finetune_steps: int
     finetune_lr: float
     machine: str  # where the episodes were computed
-    episode_rows: pd.DataFrame = field(repr=False)  # one row per episode of both policies (sweep.episode_table)
-    training: pd.DataFrame = field(repr=False)  # training_summary of the baseline and both fine-tunes
+    parameters: dict  # the notebook parameters given (for the reproduce line)
+    columns: list[Table1Column]
+    episode_rows: pd.DataFrame = field(repr=False)  # table1_episode_rows
+    training: pd.DataFrame = field(repr=False)  # training_summary of the baseline and every trained column
+    budget: pd.DataFrame = field(repr=False)  # budget_table
 
-    @property
-    def stem(self) -> str:
-        """``table1``, or ``table1_<method>`` for an ablation (never overwrites the main table)."""
-        return "table1" if self.method == "robustvla" else f"table1_{self.method}"
-
-    @property
-    def labels(self) -> tuple[str, str]:
-        return CONTROL_LABEL, f"{self.method} fine-tune"
+    stem = "table1"
 
     def save(self, out_dir: Path) -> list[Path]:
         out_dir = Path(out_dir)
-        paths = [out_dir / f"{self.stem}_episodes.csv", out_dir / f"{self.stem}_training.csv", out_dir / f"{self.stem}_run.json"]
+        paths = [out_dir / f"{self.stem}_{name}" for name in ("episodes.csv", "training.csv", "budget.csv", "run.json")]
         self.episode_rows.to_csv(paths[0], index=False)
         self.training.to_csv(paths[1], index=False)
-        meta = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("episode_rows", "training")}
-        paths[2].write_text(json.dumps(meta, indent=1) + "\n")
+        self.budget.to_csv(paths[2], index=False)
+        meta = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("episode_rows", "training", "budget", "columns")}
+        meta["columns"] = [dataclasses.asdict(c) for c in self.columns]
+        paths[3].write_text(json.dumps(meta, indent=1) + "\n")
         return paths
 
     @classmethod
-    def load(cls, out_dir: Path, stem: str = "table1") -> "Table1Run":
+    def load(cls, out_dir: Path) -> "Table1Run":
         out_dir = Path(out_dir)
-        meta = json.loads((out_dir / f"{stem}_run.json").read_text())
-        training = pd.read_csv(out_dir / f"{stem}_training.csv", dtype={c: str for c in TRAINING_TEXT})
+        meta = json.loads((out_dir / f"{cls.stem}_run.json").read_text())
+        meta["columns"] = [Table1Column(**c) for c in meta["columns"]]
+        training = pd.read_csv(out_dir / f"{cls.stem}_training.csv", dtype={c: str for c in TRAINING_TEXT})
         training[list(TRAINING_TEXT)] = training[list(TRAINING_TEXT)].fillna("")  # an empty string (no UCB pulls) is read back as NaN
-        return cls(**meta, episode_rows=pd.read_csv(out_dir / f"{stem}_episodes.csv"), training=training)
+        budget_csv = out_dir / f"{cls.stem}_budget.csv"
+        budget = pd.read_csv(budget_csv, dtype={"note": str}).fillna({"note": ""}) if budget_csv.stat().st_size > 1 else pd.DataFrame()
+        return cls(**meta, episode_rows=read_episode_rows(out_dir / f"{cls.stem}_episodes.csv"), training=training, budget=budget)
 
 
-def table1_run(profile, cfg: SweepConfig, method: str, baseline: str, trained: pd.DataFrame, root: Path, episodes_parameter: int | None = None) -> Table1Run:
-    """The :class:`Table1Run` of a finished Table 1 sweep (``cfg.policies`` = control, robust)."""
+def read_episode_rows(path: Path) -> pd.DataFrame:
+    """``table1_episodes.csv`` as written by :meth:`Table1Run.save` (text columns as text)."""
+    return pd.read_csv(path, dtype={"policy": str, "method": str, "run": str, "checkpoint": str, "suite": str, "perturbation": str, "outcome": str,
+                                    "failure_reason": str, "error": str})
+
+
+def table1_statistics_of(run: Table1Run):
+    """The report's numbers, from the run's episode rows alone (:func:`table1_statistics`)."""
+    labels = [c.label for c in run.columns if c.evaluated]
+    return table1_statistics(run.episode_rows, labels, CONTROL_LABEL, ROBUST_LABEL, seed_pairs([c for c in run.columns if c.evaluated]))
+
+
+def table1_run(profile, columns: list[Table1Column], baseline: str, trained: pd.DataFrame, root: Path, parameters: dict | None = None) -> Table1Run:
+    """The :class:`Table1Run` of finished column sweeps (:func:`run_table1_sweeps`)."""
     from robustvla.track.versions import machine_description  # robustvla.track imports mlflow and rerun
 
     prof = get_profile(profile)
-    control, robust = cfg.policies
+    rows = table1_episode_rows(prof, columns, root)
     return Table1Run(
-        profile=prof.name, method=method, baseline=baseline, control=control, robust=robust, suite=cfg.suite, tasks=list(cfg.tasks),
-        episodes=cfg.episodes, episodes_parameter=episodes_parameter, finetune_steps=prof.finetune_steps, finetune_lr=prof.finetune_lr,
-        machine=machine_description(), episode_rows=episode_table(root, build_cells(cfg)), training=trained,
+        profile=prof.name, baseline=baseline, suite=prof.suite, tasks=list(prof.tasks), finetune_steps=prof.finetune_steps, finetune_lr=prof.finetune_lr,
+        machine=machine_description(), parameters=dict(parameters or {}), columns=list(columns), episode_rows=rows, training=trained,
+        budget=budget_table(columns, budget_block(prof)),
     )
 
 
-def table1_report(run: Table1Run, table: pd.DataFrame) -> str:
-    """The markdown report of a Table 1 run: the verdict, what was compared and how, the
-    reproduce command, what was trained, the table and its figure."""
-    a_label, b_label = run.labels
-    ablation = "" if run.method == "robustvla" else f", ablation {run.method}"
-    params = ("" if run.method == "robustvla" else f" -p method={run.method}") + (f" -p episodes={run.episodes_parameter}" if run.episodes_parameter else "")
-    return f"""# Table 1 (profile `{run.profile}`{ablation})
-
-{table1_verdict(table, a_label, b_label)}
-
-{a_label}: `{run.control}`; {b_label}: `{run.robust}`; both fine-tuned from `{run.baseline}` for {run.finetune_steps} steps
-(lr {run.finetune_lr}). Tasks: {run.suite} {list(run.tasks)}; {run.episodes} paired episodes per task and row
-(LIBERO's stored init states 0..{run.episodes - 1}); every perturbation at its paper default (level 1.0).
-Rates pool the tasks; intervals are Wilson 95%; McNemar is exact, on the paired episodes of the row.
-Machine: {run.machine}.
-
-Reproduce: `.venv/bin/robustvla reproduce --profile {run.profile} --notebooks 04_table1{params}`
-(written by `notebooks/04_table1.ipynb`). Every episode is in `{run.stem}_episodes.csv` and the training
-runs in `{run.stem}_training.csv`: `.venv/bin/robustvla reproduce --profile {run.profile} --from-committed`
-rebuilds this report and its figure from them without simulation.
-
-## What was trained
-
-{training_markdown(run.training)}
-
-## The table
-
-{table1_markdown(table, a_label, b_label)}
-
-![Table 1]({run.stem}.png)
-"""
-
-
 def write_table1_report(run: Table1Run, out_dir: Path) -> Path:
-    """Write ``<stem>.md`` and ``<stem>.png`` from a run's episodes; returns the report's path.
-    A hand-written reading (``<stem>_discussion.md``, if present) is linked from the report."""
+    """Write ``table1.md`` and ``table1.png`` from a run's episode rows (every number is
+    recomputed from them); returns the report's path. A hand-written reading
+    (``table1_discussion.md``, if present) is linked from the report."""
     out_dir = Path(out_dir)
-    a_label, b_label = run.labels
-    table = paired_table_from_episodes(run.episode_rows, run.control, run.robust)
-    title = f"Table 1, profile {run.profile}: {run.suite} tasks {list(run.tasks)},\n{run.episodes} paired episodes per task and row"
-    table1_figure(table, a_label, b_label, title=title).savefig(out_dir / f"{run.stem}.png", dpi=120)
-    report = table1_report(run, table)
+    stats = table1_statistics_of(run)
+    title = f"Table 1, profile {run.profile}: {run.suite} tasks {list(run.tasks)}"
+    table1_figure(stats, title=title).savefig(out_dir / f"{run.stem}.png", dpi=120)
+    report = table1_report(run, stats, training_markdown(run.training))
     discussion = out_dir / f"{run.stem}_discussion.md"
     if discussion.exists():  # a reading written by hand (it says which runs it reads)
         report += f"\nA reading of these numbers, written by hand: [{discussion.name}]({discussion.name}).\n"
@@ -298,4 +419,6 @@ def write_table1_report(run: Table1Run, out_dir: Path) -> Path:
     return path
 
 
-__all__ = ["Table1Run", "paired_table", "paired_table_from_episodes", "table1_config", "table1_markdown", "table1_report", "table1_run", "table1_verdict", "training_markdown", "training_summary", "write_table1_report"]
+__all__ = ["CONTROL_LABEL", "EPISODE_COLUMNS", "ROBUST_LABEL", "Table1Column", "Table1Run", "budget_block", "budget_table", "column_sweep", "paired_table",
+           "paired_table_from_episodes", "read_episode_rows", "run_table1_sweeps", "seed_pairs", "table1_columns", "table1_config", "table1_episode_rows",
+           "table1_markdown", "table1_policies", "table1_run", "table1_statistics_of", "table1_verdict", "training_markdown", "training_summary", "write_table1_report"]
