@@ -93,3 +93,16 @@ def monkeypatch_module():
     mp.setattr(sweep, "run_cells", no_work)
     yield mp
     mp.undo()
+
+
+def test_found_by_fuzzing_level_as_a_key_and_scalar_sweep_lists_are_clear_errors():
+    from robustvla.eval.specs import PerturbationSpec
+    from robustvla.eval.sweep import SweepConfig
+
+    with pytest.raises(ValueError, match="name@level"):
+        PerturbationSpec("action/gaussian:level=0.3")
+    with pytest.raises(ValueError, match="list of strings"):
+        SweepConfig.from_dict({"policies": 3})
+    with pytest.raises(ValueError, match="list of strings"):
+        SweepConfig.from_dict({"policies": ["expert"], "perturbations": 1.5})
+    assert SweepConfig.from_dict({"policies": "expert"}).policies == ["expert"]

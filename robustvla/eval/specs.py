@@ -53,6 +53,8 @@ class PerturbationSpec:
                 k, eq, v = pair.partition("=")
                 if not eq:
                     raise ValueError(f"bad parameter {pair!r} in {self.text!r}; write name:key=value")
+                if k.strip() == "level":
+                    raise ValueError(f"bad parameter {pair!r} in {self.text!r}: a level is written name@level (e.g. action/gaussian@0.3)")
                 params[k.strip()] = _parse_value(v.strip())
             lvl = float(level) if level else None
             P.make(name.strip(), level=lvl, **params)  # raises ValueError listing valid choices

@@ -49,6 +49,12 @@ class SweepConfig:
     lerobot_env: str = "dataset"
 
     def __post_init__(self):
+        for name, example in (("policies", "[expert, mlflow:<run id>]"), ("perturbations", "[clean, action/gaussian]")):
+            value = getattr(self, name)  # a YAML scalar where a list belongs: one string is a list of one
+            if isinstance(value, str):
+                setattr(self, name, [value])
+            elif not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+                raise ValueError(f"'{name}' must be a list of strings (e.g. {example}), got {value!r}")
         if not self.policies:
             raise ValueError("a sweep config needs at least one entry in 'policies'")
         if self.executor not in EXECUTORS:
