@@ -161,3 +161,19 @@ def test_paired_table_leaves_errors_out_and_marks_the_row(tmp_path):
     assert (row.a_errors, row.b_errors, row.complete) == (1, 0, False)
     md = table1_markdown(paired_table(tmp_path, cells, "A", "B"), "A", "B")
     assert "| action/gaussian (incomplete) | 3 |" in md and "| 1 / 0 |" in md
+
+
+def test_a_damaged_init_checkpoint_is_named_not_a_traceback(tmp_path):
+    import shutil
+    from pathlib import Path
+
+    from robustvla.data.demos import DatasetError
+    from robustvla.robust.trainer import _load_init_weights
+
+    ckpt = tmp_path / "pretrained_model"
+    shutil.copytree(Path(__file__).parent / "data" / "legacy_checkpoint_tiny" / "pretrained_model", ckpt)
+    weights = ckpt / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[: weights.stat().st_size // 2])
+    with pytest.raises(ValueError, match="model.safetensors cannot be read"):
+        _load_init_weights(None, str(ckpt))  # fails before the policy is touched
+    assert issubclass(DatasetError, ValueError)  # the CLI reports damaged datasets as errors (exit 2)

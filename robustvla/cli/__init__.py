@@ -71,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return load_command(name).run(parse_command(name, rest))
-    except ValueError as err:
+    except ValueError as err:  # bad input: flags, specs, configs, damaged datasets or checkpoints
         print(f"robustvla {name}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # a full disk, an unwritable folder: nothing written is damaged
+        print(f"robustvla {name}: error: {type(err).__name__}: {err}", file=sys.stderr)
         return 2
 
 

@@ -87,8 +87,9 @@ class DemoConfig:
         return (self.seed * 1000 + task) * 100_000 + attempt
 
 
-class DatasetError(RuntimeError):
-    """A dataset folder that is partial, corrupt, or not what was asked for."""
+class DatasetError(ValueError):
+    """A dataset folder that is partial, corrupt, or not what was asked for (bad input: the
+    command line reports it as an error, never with a traceback)."""
 
 
 # ------------------------------------------------------------------------ phase 1

@@ -338,7 +338,10 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
     RobustVLA from the clean policy). The sizes must match: every key, every shape. Returns the
     source and its content hash (:func:`robustvla.policies.policy_version`) for the run's params."""
     path = resolve_checkpoint(source)
-    state = load_file(str(path / "model.safetensors"))
+    try:
+        state = load_file(str(path / "model.safetensors"))
+    except Exception as err:  # safetensors' own error names neither the file nor the run
+        raise ValueError(f"init_from {source!r}: {path / 'model.safetensors'} cannot be read ({type(err).__name__}: {err}); the checkpoint is damaged or incomplete") from None
     own = policy.state_dict()
     missing, unexpected = sorted(set(own) - set(state)), sorted(set(state) - set(own))
     shapes = [k for k in set(own) & set(state) if own[k].shape != state[k].shape]
