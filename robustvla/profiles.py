@@ -116,18 +116,11 @@ PROFILES: dict[str, Profile] = {
         table1_seed_episodes=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
+    # the dataclass defaults are the cpu profile's sizes: it names only what differs from them
     "cpu": Profile(
         name="cpu",
         description="Honest small-scale reproduction on a 2-8 core CPU machine: 4 LIBERO tasks, small pi0-architecture policy trained from scripted demos.",
         tasks=(0, 1, 2, 3),
-        resolution=128,
-        demos_per_task=50,
-        policy_size="small",
-        train_steps=20_000,
-        batch_size=64,
-        episodes_per_cell=50,
-        quickstart_steps=40,
-        workers=2,
     ),
     "paper": Profile(
         name="paper",

@@ -84,7 +84,7 @@ def profile_env(profile) -> dict:
     from robustvla.profiles import get_profile
 
     prof = get_profile(profile)
-    return {"resolution": prof.resolution, "lite": prof.lite_render, "fast_visuals": prof.fast_visuals, "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps}
+    return {**prof.env_kwargs(), "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps}
 
 
 def profile_sweep_defaults(profile) -> dict:
