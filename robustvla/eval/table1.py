@@ -281,23 +281,38 @@ def column_sweep(profile, column: Table1Column, workers: int | None = None) -> S
 def run_table1_sweeps(profile, columns: list[Table1Column], root: Path | None = None, workers: int | None = None, progress: bool = True) -> list[Table1Column]:
     """Run (or resume) every column's sweep; returns the columns with their ``status``. A column
     whose policy the harness cannot build (e.g. a wrapper it does not know yet) is
-    ``not yet evaluated (<why>)`` and the other columns go on."""
+    ``not yet evaluated (<why>)`` and the other columns go on. Columns with the same episode
+    count run as one sweep (one pool, envs built once, every policy on a cell before the next
+    cell); when a policy of such a group fails to load, its columns run one by one."""
     from robustvla.eval.harness import PolicyLoadError, policy_version
     from robustvla.eval.sweep import run_sweep
 
-    out = []
+    status = {}
     for c in columns:
         if not c.spec:
-            out.append(dataclasses.replace(c, status=f"{NOT_EVALUATED} (no policy)"))
+            status[c.label] = f"{NOT_EVALUATED} (no policy)"
             continue
         try:
             policy_version(c.spec)
-            run_sweep(column_sweep(profile, c, workers), root=root, progress=progress)
         except PolicyLoadError as err:
-            out.append(dataclasses.replace(c, status=f"{NOT_EVALUATED} ({str(err).splitlines()[0]})"))
+            status[c.label] = f"{NOT_EVALUATED} ({str(err).splitlines()[0]})"
+    ready = [c for c in columns if c.label not in status]
+    for episodes in dict.fromkeys(c.episodes for c in ready):
+        group = [c for c in ready if c.episodes == episodes]
+        specs = list(dict.fromkeys(c.spec for c in group))
+        try:
+            run_sweep(table1_config(profile, specs, episodes=episodes, workers=workers), root=root, progress=progress)
+            status.update({c.label: "evaluated" for c in group})
             continue
-        out.append(dataclasses.replace(c, status="evaluated"))
-    return out
+        except PolicyLoadError:
+            pass
+        for c in group:
+            try:
+                run_sweep(column_sweep(profile, c, workers), root=root, progress=progress)
+                status[c.label] = "evaluated"
+            except PolicyLoadError as err:
+                status[c.label] = f"{NOT_EVALUATED} ({str(err).splitlines()[0]})"
+    return [dataclasses.replace(c, status=status[c.label]) for c in columns]
 
 
 def table1_episode_rows(profile, columns: list[Table1Column], root: Path) -> pd.DataFrame:

@@ -63,7 +63,7 @@ def columns_verdict(stats: Table1Statistics, missing: list[str]) -> str:
         small = [b for b in stats.columns if b != c and "(seed " not in b and _pooled(stats, b) is not None and _pooled(stats, b).pairs
                  and abs(_pooled(stats, b)["diff"]) <= spread]
         out.append(f"Seed-to-seed, over all perturbations: {seeds}. A method difference smaller than the seed spread ({100 * spread:.1f} pts) is not a finding"
-                   + (f": that holds for {', '.join(small)}." if small else "; every column's difference from pi0 exceeds it."))
+                   + (f"; no larger than it: {', '.join(small)}." if small else "; every column's difference from pi0 exceeds it."))
     else:
         out.append("No second training seed was evaluated, so the seed spread is unknown: no method difference here can be called a finding against it.")
     rates = stats.rates[stats.rates.kind == "all"].set_index("policy")
