@@ -24,6 +24,7 @@ SHAPES_XML = """
   <asset><mesh name="tet" vertex="0 0 0  1 0 0  0 1 0  0 0 1"/></asset>
   <worldbody>
     <geom name="floor" type="plane" size="0 0 1"/>
+    <camera name="top" pos="0 0 3"/>
     <body name="arm" pos="0 0 1">
       <joint name="hinge" type="hinge" axis="0 1 0"/>
       <geom name="box" type="box" size="0.1 0.2 0.3"/>
@@ -80,6 +81,9 @@ def test_shapes_of_a_model_and_only_what_the_renderer_draws(tmp_path):
     assert {"/world/scene/arm/tet", "/world/scene/world/floor"} <= paths and "/world/scene/arm/collision" not in paths
     assert scene.moving == [model.body("arm").id]  # the world body is logged once, static
     assert len(temporal_translations(path, "/world/scene/arm")) == 3
+    eye, target = scene.camera_eye(data)  # the world-fixed camera, looking down its -z axis
+    np.testing.assert_allclose(eye, [0, 0, 3])
+    np.testing.assert_allclose(target, [0, 0, 2])
 
 
 @pytest.fixture(scope="module")

@@ -35,6 +35,7 @@ import re
 import mujoco
 import numpy as np
 import rerun as rr
+import rerun.blueprint as rrb
 
 G = mujoco.mjtGeom
 PLANE_HALF_EXTENT = 2.0  # metres: an infinite plane (size 0) is drawn this large
@@ -62,6 +63,22 @@ def render_option(env) -> mujoco.MjvOption | None:
     base = getattr(env, "unwrapped", env)
     ctx = getattr(getattr(base, "sim", None), "_render_context_offscreen", None)
     return getattr(ctx, "vopt", None)
+
+
+def scene_blueprint(eye: tuple[np.ndarray, np.ndarray] | None = None, root: str = "world") -> rrb.Blueprint:
+    """The default layout of a rollout recording: the 3D scene (seen from ``eye``, a position and
+    a look target, e.g. :meth:`MujocoScene.camera_eye`; a room's walls hide it from Rerun's own
+    default eye, outside the scene's bounds), the camera streams, and the actions."""
+    controls = rrb.EyeControls3D(position=eye[0], look_target=eye[1], eye_up=[0, 0, 1]) if eye is not None else None
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin=root, name="scene", eye_controls=controls),
+            rrb.Vertical(rrb.Grid(rrb.Spatial2DView(origin="cameras", contents="cameras/**", name="cameras")),
+                         rrb.TimeSeriesView(origin="action", name="actions"), row_shares=[3, 2]),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
 
 
 def visible_geoms(model: mujoco.MjModel, data: mujoco.MjData, option: mujoco.MjvOption | None = None) -> list[int]:
@@ -187,6 +204,15 @@ class MujocoScene:
             self.stream.log(self.body_paths[b], self._body_pose(data, b))
         for c in self.moving_cameras:
             self.stream.log(self._camera_path(c), self._camera_pose(data, c))
+
+    def camera_eye(self, data: mujoco.MjData, name: str | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(position, a point 1 m ahead) of camera ``name`` (default: the model's first camera
+        fixed to the world), to look at the scene as that camera does; None without one."""
+        ids = [self.model.camera(name).id] if name is not None else [c for c in range(self.model.ncam) if c not in self.moving_cameras]
+        if not ids:
+            return None
+        pos, mat = np.asarray(data.cam_xpos[ids[0]], np.float64), np.asarray(data.cam_xmat[ids[0]], np.float64).reshape(3, 3)
+        return pos, pos - mat[:, 2]  # a MuJoCo camera looks along its -z axis
 
     def _camera_path(self, c: int) -> str:
         return f"{self.root}/cameras/{_name(self.model, mujoco.mjtObj.mjOBJ_CAMERA, c, 'camera')}"

@@ -38,7 +38,7 @@ from typing import Mapping
 import numpy as np
 import rerun as rr
 
-from robustvla.track.mujoco_rerun import MujocoScene, model_and_data, render_option
+from robustvla.track.mujoco_rerun import MujocoScene, model_and_data, render_option, scene_blueprint
 
 ACTION_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper")
 
@@ -121,7 +121,10 @@ class Recording:
             return
         model, data = found
         if self._scene is None or self._scene.model is not model:
+            first = self._scene is None
             self._scene = MujocoScene(self.stream, model, data, option=render_option(env))
+            if first:  # the 3D view looks at the scene as the policy's main camera does
+                self.stream.send_blueprint(scene_blueprint(self._scene.camera_eye(data, _main_camera(env, model))), make_active=True, make_default=True)
         self._scene.log_state(data)
 
     def log_instruction(self, text: str) -> None:
@@ -143,6 +146,22 @@ class Recording:
 
     def log_event(self, text: str, level: str = "INFO") -> None:
         self.stream.log("events", rr.TextLog(text, level=level))
+
+
+def _main_camera(env, model) -> str | None:
+    """The MuJoCo camera behind the env's first observation camera (``pixels/image``), found in
+    the ``CAMERAS`` table (lerobot key -> MuJoCo camera) of the env's module; None if unknown."""
+    base = getattr(env, "unwrapped", env)
+    table = getattr(sys.modules.get(type(base).__module__), "CAMERAS", {})
+    keys = tuple(getattr(base, "cameras", ())) or tuple(table)
+    name = table.get(keys[0]) if keys else None
+    return name if name is not None and mujoco_camera_exists(model, name) else None
+
+
+def mujoco_camera_exists(model, name: str) -> bool:
+    import mujoco  # already imported by the scene logger
+
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) >= 0
 
 
 def verify_rrd(path: str | Path) -> None:
