@@ -17,9 +17,9 @@ import mlflow
 
 from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
-from robustvla.eval.harness import load_episodes, results_dir, summarize
+from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
-from robustvla.eval.table1 import table1_config
+from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
 from robustvla.track import experiment_name, setup_mlflow
 from robustvla.track.mlflow_runs import flatten_params
@@ -111,7 +111,33 @@ def _cells_item(what: str, cfg: SweepConfig) -> Item:
 def _sweep(build, policies: list[str | None]) -> SweepConfig:
     """The sweep ``build(policies)`` with its untrained policies (``None``) kept as ``None``."""
     cfg = build([p or "untrained" for p in policies])
-    return dataclasses.replace(cfg, policies=policies)
+    cfg.policies = list(policies)  # set after validation: a placeholder None is not a policy spec
+    return cfg
+
+
+def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Table 1's fine-tunes (one per trained column and training seed, from the shared baseline)
+    and its cells, one sweep per episode count (``table1_columns``: the profile's columns)."""
+    columns = table1_columns(prof)
+    items, specs = [], {}
+    for c in columns:
+        if c.method == "byovla":
+            continue
+        if base:
+            item, spec = _train_item(f"{c.label} fine-tune", pipeline.finetune_args(prof, dataset, c.method, base, seed=c.train_seed), runs)
+        else:
+            rate = TRAIN_STEPS_PER_S if c.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+            item, spec = Item(f"train {c.label} fine-tune ({c.method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
+        items.append(item)
+        specs[(c.method, c.train_seed)] = spec
+    control = specs.get(("baseline", prof.table1_seeds[0]))
+    by_episodes: dict[int, list[str | None]] = {}
+    for c in columns:
+        spec = (BYOVLA_PREFIX + control if control else None) if c.method == "byovla" else specs[(c.method, c.train_seed)]
+        by_episodes.setdefault(c.episodes, []).append(spec)
+    for n, policies in by_episodes.items():
+        items.append(_cells_item(f"Table 1 cells at {n} paired episodes per (task, row)", _sweep(lambda p, n=n: table1_config(prof, p, episodes=n), policies)))
+    return items
 
 
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
@@ -126,9 +152,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
         "02_noise_sweep": [demos, base_item, _cells_item("Fig. 3a cells", _sweep(lambda p: noise_sweep_config(prof, p[0]), [base, "expert"]))],
         "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
     }
-    tuned = [_train_item(f"{m} fine-tune", pipeline.finetune_args(prof, dataset, m, base), runs) if base else (Item(f"train {m} fine-tune ({m}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=TRAIN_STEPS_PER_S if m == "baseline" else ROBUST_TRAIN_STEPS_PER_S), None) for m in ("baseline", "robustvla")]
-    table1 = _cells_item("Table 1 cells", _sweep(lambda p: table1_config(prof, p), [tuned[0][1], tuned[1][1]]))
-    plans["04_table1"] = [demos, base_item, tuned[0][0], tuned[1][0], table1]
+    plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
 
