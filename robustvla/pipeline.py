@@ -15,7 +15,7 @@ from robustvla.profiles import Profile, get_profile
 
 def demo_config(profile: str | Profile):
     """The demonstration dataset a profile trains on."""
-    from robustvla.data import DemoConfig
+    from robustvla.data import DemoConfig  # heavy: mujoco (robustvla.data imports the envs)
 
     prof = get_profile(profile)
     return DemoConfig(suite=prof.suite, tasks=prof.tasks, episodes=prof.demos_per_task, **prof.env_kwargs())
@@ -23,8 +23,8 @@ def demo_config(profile: str | Profile):
 
 def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
     """The profile's dataset folder, generated (inside an MLflow ``demos`` run) when missing."""
-    from robustvla.data.cli_demos import run_demos
-    from robustvla.data.demos import verify_dataset
+    from robustvla.data.cli_demos import run_demos  # heavy: lerobot and mlflow
+    from robustvla.data.demos import verify_dataset  # heavy: mujoco
 
     prof = get_profile(profile)
     path = demos_path(prof, root)
@@ -36,13 +36,13 @@ def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
 
 def demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
     """Where the profile's dataset is (or will be): ``<root or data_dir()/demos>/<config name>``."""
-    from robustvla.data import data_dir
+    from robustvla.data import data_dir  # heavy: mujoco
 
     return (Path(root) if root is not None else data_dir() / "demos") / demo_config(profile).name
 
 
 def train_args(profile: str | Profile, dataset: str | Path, method: str = "baseline", steps: int | None = None, seed: int = 0, **changes):
-    from robustvla.robust.trainer import TrainArgs
+    from robustvla.robust.trainer import TrainArgs  # heavy: torch and lerobot
 
     prof = get_profile(profile)
     args = TrainArgs(
@@ -55,7 +55,7 @@ def train_args(profile: str | Profile, dataset: str | Path, method: str = "basel
 
 def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     """``mlflow:<run_id>`` of the profile's trained pi0 baseline (trained when missing)."""
-    from robustvla.robust.trainer import train
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
     result = train(train_args(prof, demos(prof)), progress=progress)
@@ -68,7 +68,7 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
     policy). ``method="baseline"`` is the matched control: the same extra steps of the clean
     objective, so every Table 1 column starts from the same checkpoint and sees the same data,
     optimiser settings and number of steps (Table 1's protocol)."""
-    from robustvla.robust.trainer import train
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress)

@@ -120,7 +120,7 @@ def run_quickstart(cmd: QuickstartCommand) -> int:
 def run_and_print(cfg, results_dir: Path | None, columns: list[str]) -> int:
     """Run (or resume) a sweep, print its cells, and fail (exit 2) if any cell is incomplete."""
     from robustvla.eval.harness import check_complete  # the evaluation stack: only for the commands that evaluate
-    from robustvla.eval.sweep import run_sweep
+    from robustvla.eval.sweep import run_sweep  # pandas and the evaluation stack
 
     df = run_sweep(cfg, root=results_dir)
     print(df[columns].to_string(index=False))
@@ -136,7 +136,7 @@ def run_sweep_file(cmd: SweepCommand) -> int:
 
 def run_results(cmd: ResultsCommand) -> int:
     from robustvla.eval.harness import results_dir  # see run_and_print
-    from robustvla.eval.sweep import results_table
+    from robustvla.eval.sweep import results_table  # see run_and_print
 
     df = results_table(cmd.results_dir or results_dir(cmd.profile))
     if df.empty:
@@ -182,7 +182,7 @@ def run_view(cmd: ViewCommand) -> int:
     else:
         import mlflow  # only to find a run's recording
 
-        from robustvla.track import setup_mlflow
+        from robustvla.track import setup_mlflow  # imports mlflow and rerun
 
         setup_mlflow()
         try:

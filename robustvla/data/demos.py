@@ -30,8 +30,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from robustvla.data.features import ACTION_KEY, IMAGE_KEYS, LIBERO_FPS, STATE_KEY, libero_features
+from robustvla import envs, experts
+from robustvla.data.features import ACTION_KEY, IMAGE_KEYS, LIBERO_FPS, STATE_KEY, check_schema, libero_features
+from robustvla.envs.fr5 import is_fr5
+from robustvla.experts import fr5
 from robustvla.experts.perturb import DEFAULT_JOINT_NOISE, DEFAULT_OBJECT_SHIFT
 from robustvla.profiles import PROJECT_ROOT
 
@@ -62,8 +66,6 @@ class DemoConfig:
     max_steps: int | None = None  # default: the suite's LIBERO episode limit
 
     def __post_init__(self):
-        from robustvla import envs
-
         for t in self.tasks:
             envs.check_task(self.suite, t)
         if not 32 <= self.resolution <= 512:
@@ -128,16 +130,11 @@ def run_expert_episode(env, expert, rng: np.random.Generator, cfg: DemoConfig) -
 def suite_experts(suite: str):
     """The scripted-expert module of ``suite`` (its ``make_expert`` and ``perturb_start``):
     :mod:`robustvla.experts.fr5` for the FR5 suite, else :mod:`robustvla.experts` (LIBERO)."""
-    from robustvla import envs, experts
-    from robustvla.experts import fr5
-
     return fr5 if envs.fr5.is_fr5(suite) else experts
 
 
 def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None) -> dict[int, dict]:
     """Phase 1: successful expert trajectories per task, resumable. Returns per-task stats."""
-    from robustvla import envs
-
     experts = suite_experts(cfg.suite)
     stats = {}
     for task in cfg.tasks:
@@ -214,8 +211,6 @@ def _staged_episodes(cfg: DemoConfig, staging: Path) -> list[Path]:
 
 def render_frames(cfg: DemoConfig, staging: Path, progress=None) -> list[Path]:
     """Phase 2a: rendered frames per staged episode (cached ``.npz``, resumable)."""
-    from robustvla import envs
-
     out = []
     by_task: dict[int, list[Path]] = {}
     for p in _staged_episodes(cfg, staging):
@@ -254,9 +249,7 @@ def write_lerobot_dataset(cfg: DemoConfig, staging: Path, building: Path, image_
     Frames go through lerobot's :class:`~lerobot.datasets.image_writer.AsyncImageWriter`
     (``image_writer_threads`` threads; 0 writes synchronously), which encodes the PNGs with the
     same call and compression level, so the dataset is byte-identical either way."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from robustvla.envs.fr5 import is_fr5
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy: lerobot and torch
 
     if image_writer_threads < 0:
         raise ValueError(f"image_writer_threads must be >= 0 (0: synchronous), got {image_writer_threads}")
@@ -317,8 +310,6 @@ def verify_dataset(root: str | Path) -> dict:
 
 def generate_demos(cfg: DemoConfig, root: str | Path | None = None, progress: bool = True) -> Path:
     """Generate (or resume, or reuse) the dataset ``cfg`` under ``root``; returns its folder."""
-    from tqdm.auto import tqdm
-
     root = Path(root) if root is not None else data_dir() / "demos"
     final, building, staging = root / cfg.name, root / f"{cfg.name}.building", root / f"{cfg.name}.staging"
     _check_writable(root)
@@ -367,9 +358,7 @@ def _check_writable(root: Path) -> None:
 def open_dataset(source: str | Path):
     """A LeRobotDataset from a local folder (ours, verified by its manifest; or any dataset in
     lerobot's format) or a hub repo id (needs internet), checked for the LIBERO schema."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    from robustvla.data.features import check_schema
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # heavy: lerobot and torch
 
     path = Path(source)
     if path.exists():

@@ -46,9 +46,11 @@ import time
 from typing import Any
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from robustvla.envs.fast_visuals import simplify_visual_meshes
 from robustvla.envs.libero_setup import ensure_libero
 
 SUITE_MAX_STEPS = {"libero_spatial": 280, "libero_object": 280, "libero_goal": 300, "libero_10": 520, "libero_90": 400}
@@ -69,7 +71,7 @@ def check_physics(physics: str) -> str:
 @functools.cache
 def _benchmarks() -> dict:
     ensure_libero()
-    from libero.libero import benchmark
+    from libero.libero import benchmark  # imported after ensure_libero(): libero reads its config when imported
 
     return benchmark.get_benchmark_dict()
 
@@ -166,7 +168,7 @@ class LiberoEnv(gym.Env):
         task_obj = get_suite(suite).get_task(self.task_id)
         self.task_name = task_obj.name
         self.instruction = task_obj.language
-        from libero.libero import get_libero_path
+        from libero.libero import get_libero_path  # libero reads its config when imported: after get_suite ran ensure_libero()
 
         # bddl_file: an alternative scene description for the task (e.g. with distractors added)
         self.bddl_file = str(bddl_file) if bddl_file is not None else os.path.join(get_libero_path("bddl_files"), task_obj.problem_folder, task_obj.bddl_file)
@@ -188,7 +190,7 @@ class LiberoEnv(gym.Env):
 
     # ------------------------------------------------------------------ building
     def _build(self):
-        from libero.libero.envs import OffScreenRenderEnv
+        from libero.libero.envs import OffScreenRenderEnv  # heavy: robosuite
 
         env = OffScreenRenderEnv(
             bddl_file_name=self.bddl_file,
@@ -201,8 +203,6 @@ class LiberoEnv(gym.Env):
             horizon=10**6,
         )
         if self.fast_visuals:
-            from robustvla.envs.fast_visuals import simplify_visual_meshes
-
             env.env.set_xml_processor(simplify_visual_meshes)
             env.env.reset_from_xml_string(env.env.model.get_xml())
         env.reset()
@@ -229,8 +229,6 @@ class LiberoEnv(gym.Env):
         return self._rs.env.sim
 
     def _apply_render_flags(self) -> None:
-        import mujoco
-
         ctx = self.sim._render_context_offscreen
         # robosuite makes an env's EGL context current only when creating it: with several envs
         # in one process, rendering would otherwise draw through another env's context.
@@ -276,7 +274,7 @@ class LiberoEnv(gym.Env):
 
         Read as robosuite's ``robot0_eef_pos`` / ``robot0_eef_quat`` / ``robot0_gripper_qpos``
         observables are, so it matches the state of lerobot's LIBERO datasets."""
-        from robosuite.utils.transform_utils import convert_quat
+        from robosuite.utils.transform_utils import convert_quat  # heavy: robosuite
 
         robot = self.robosuite_env.robots[0]
         data = self.sim.data

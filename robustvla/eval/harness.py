@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -44,7 +45,9 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
+from tqdm.auto import tqdm
 
+from robustvla.eval.rollout import RandomPolicy, _reset_policy, check_chunk, rollout
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.eval.stats import wilson_interval
 from robustvla.profiles import PROJECT_ROOT
@@ -89,12 +92,12 @@ def results_dir(profile: str) -> Path:
 def policy_version(spec: str) -> str:
     """A version string for a policy spec: results are keyed by it."""
     if spec.startswith(BYOVLA_PREFIX):  # BYOVLA around a policy: its version and the wrapped one's
-        from robustvla.baselines import byovla
+        from robustvla.baselines import byovla  # heavy: torch and cv2
 
         return byovla.version(policy_version(byovla.inner_spec(spec)))
     if spec in ("expert", "random"):
         if spec == "expert":
-            from robustvla import experts
+            from robustvla import experts  # heavy: mujoco
 
             return f"expert-{getattr(experts, 'EXPERT_VERSION', '1')}"
         return "random-1"
@@ -110,18 +113,16 @@ def make_policy(spec: str, env, chunk_size: int = 10):
     """Build the policy for one episode (the expert is privileged: it reads ``env``'s simulator;
     so does BYOVLA's segmentation stand-in, ``byovla:<policy>``)."""
     if spec.startswith(BYOVLA_PREFIX):
-        from robustvla.baselines import byovla
+        from robustvla.baselines import byovla  # heavy: torch and cv2
 
         inner = byovla.inner_spec(spec)
         return byovla.BYOVLA(make_policy(inner, env, chunk_size), env, blind=inner in ("expert", "random"))
     if spec == "expert":
-        from robustvla import experts
+        from robustvla import experts  # heavy: mujoco
 
         base = env.unwrapped
         return experts.ExpertPolicy(base, experts.make_expert(base))
     if spec == "random":
-        from robustvla.eval.rollout import RandomPolicy
-
         policy = RandomPolicy(env.action_space, chunk_size=chunk_size, seed=0, scale=0.5)
         policy.needs_images = False
         return policy
@@ -141,7 +142,7 @@ def _cached(key, build: Callable):
 
 
 def _base_env(suite: str, task: int, env: EnvSettings):
-    from robustvla import envs
+    from robustvla import envs  # heavy: mujoco
 
     return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
                                                                  physics=env.physics, msaa=env.msaa))
@@ -159,7 +160,7 @@ def _close_cached_envs() -> None:
 
 
 def _init_worker(threads: int) -> None:
-    import torch
+    import torch  # heavy: torch
 
     torch.set_num_threads(max(1, threads))
 
@@ -167,8 +168,7 @@ def _init_worker(threads: int) -> None:
 def run_episode(cell_params: dict, index: int, record_path: str | None = None) -> dict:
     """Run episode ``index`` of a cell (in whatever process); never raises: an exception is
     recorded as the episode's ``error`` outcome with its traceback."""
-    from robustvla.envs import PerturbedEnv
-    from robustvla.eval.rollout import rollout
+    from robustvla.envs import PerturbedEnv  # heavy: mujoco
 
     cell = cell_from_params(cell_params)
     init_state, seed = cell.episode(index)
@@ -186,7 +186,7 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
         base.render_every = 1 if record_path else (cell.env.n_action_steps if needs_images else 10**9)
         recording = None
         if record_path:
-            from robustvla.track import Recording
+            from robustvla.track import Recording  # heavy: rerun and mlflow
 
             recording = Recording(record_path, application_id="robustvla_eval")
         try:
@@ -224,7 +224,7 @@ def _slot_env(suite: str, task: int, env: EnvSettings, slot: int):
     """The env of lockstep slot ``slot`` (slot 0 is the worker's usual env)."""
     if slot == 0:
         return _base_env(suite, task, env)
-    from robustvla import envs
+    from robustvla import envs  # heavy: mujoco
 
     return _cached(("env", suite, task, env, slot), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
                                                                        physics=env.physics, msaa=env.msaa))
@@ -233,7 +233,7 @@ def _slot_env(suite: str, task: int, env: EnvSettings, slot: int):
 def _lockstep_policy(spec: str, envs: list, batch_size: int):
     """A learned policy batched over the episodes (:class:`~robustvla.eval.lockstep.BatchedRunner`);
     the expert and the random policy, one per episode."""
-    from robustvla.eval.lockstep import BatchedRunner, PerEpisodePolicies
+    from robustvla.eval.lockstep import BatchedRunner, PerEpisodePolicies  # heavy: torch
 
     if spec in ("expert", "random") or spec.startswith(BYOVLA_PREFIX):  # BYOVLA reads its episode's env
         return PerEpisodePolicies([make_policy(spec, env) for env in envs])
@@ -246,8 +246,8 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
     episode keeps its init state, seed, perturbations and noise, and gets the record
     ``run_episode`` writes; never raises: an exception is its episode's ``error`` outcome (a
     failed batched query, that of every episode in it)."""
-    from robustvla.envs import PerturbedEnv
-    from robustvla.eval.lockstep import rollout_lockstep
+    from robustvla.envs import PerturbedEnv  # heavy: mujoco
+    from robustvla.eval.lockstep import rollout_lockstep  # heavy: torch
 
     cell = cell_from_params(cell_params)
     if not 1 <= len(indices) <= cell.env.envs_per_worker:
@@ -269,7 +269,7 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
             # set on the env given, which a distractor scene copies at each reset
             base.render_every = 1 if path else (cell.env.n_action_steps if policy.needs_images else 10**9)
             if path:
-                from robustvla.track import Recording
+                from robustvla.track import Recording  # heavy: rerun and mlflow
 
                 recordings.append(Recording(path, application_id="robustvla_eval"))
             else:
@@ -304,8 +304,7 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
 def preflight_policies(cells: list[Cell]) -> None:
     """Load each policy of ``cells`` once and query it once on the reset observation of its
     first cell; raises :class:`PolicyLoadError` naming the policy before any episode runs."""
-    from robustvla.envs import PerturbedEnv
-    from robustvla.eval.rollout import _reset_policy, check_chunk
+    from robustvla.envs import PerturbedEnv  # heavy: mujoco
 
     first: dict[str, Cell] = {}
     for cell in cells:
@@ -344,8 +343,6 @@ def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tupl
             for ep in run_job(*job):
                 yield i, ep
         return
-    import multiprocessing as mp
-
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
         futures = {pool.submit(run_job, *job): i for i, job in enumerate(jobs)}
         try:
@@ -358,7 +355,7 @@ def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tupl
 
 
 def _ray_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tuple[int, dict]]:
-    import ray
+    import ray  # optional: ray
 
     if not ray.is_initialized():
         ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
@@ -533,8 +530,6 @@ def run_cells(
         if workers > 1 or executor != "process":  # the workers build their own envs
             _close_cached_envs()
     run_map = _process_map if executor == "process" else _ray_map
-    from tqdm.auto import tqdm
-
     total = sum(c.episodes for c in by_key.values())
     desc = f"{cells[0].policy} {cells[0].suite}/{cells[0].task} {cells[0].perturbation}" if len(cells) == 1 else f"{len(by_key)} cells"
     with tqdm(total=total, initial=total - len(jobs), desc=desc, unit="ep", disable=not progress) as bar:
@@ -550,11 +545,11 @@ def run_cells(
 
 
 def _log_cell(cell: Cell, episodes: list[dict], summary: dict, folder: Path, profile: str, record_episodes: int) -> str:
-    import mlflow
-    import pandas as pd
+    import mlflow  # heavy: mlflow, only to log a finished cell
+    import pandas as pd  # heavy: pandas
 
-    from robustvla.track import experiment_name, find_run, log_dataframe, start_run
-    from robustvla.track.versions import package_versions
+    from robustvla.track import experiment_name, find_run, log_dataframe, start_run  # heavy: mlflow
+    from robustvla.track.versions import package_versions  # heavy: mlflow (robustvla.track)
 
     # the cell key: the run follows the resolved perturbation and the implementation versions
     params = {**cell.to_params(), "cell_key": cell.key, "profile": profile, **package_versions()}

@@ -20,6 +20,8 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass, field
 
+from robustvla import perturbations as P
+
 N_INIT_STATES = 50
 
 
@@ -40,8 +42,6 @@ class PerturbationSpec:
         self.parts()  # validate early: bad names fail before any episode runs
 
     def parts(self) -> list[tuple[str, float | None, dict]]:
-        from robustvla import perturbations as P
-
         if self.text in ("clean", "mixed"):
             return []
         out = []
@@ -63,8 +63,6 @@ class PerturbationSpec:
 
     def build(self, episode_seed: int) -> list:
         """The perturbation objects for one episode (not yet reset)."""
-        from robustvla import perturbations as P
-
         if self.text == "mixed":
             return [P.make(n) for n in P.sample_mixed(episode_seed)]
         return [P.make(n, level=lvl, **params) for n, lvl, params in self.parts()]
@@ -89,8 +87,6 @@ class PerturbationSpec:
         ``mixed``, the input- and output-side pools it draws from; else each perturbation in
         the order written, as its name, implementation version and full parameters after the
         level and the explicit ones (``Perturbation.resolved``)."""
-        from robustvla import perturbations as P
-
         if self.text == "clean":
             return "clean"
         if self.text == "mixed":
@@ -103,8 +99,6 @@ class PerturbationSpec:
     def slug(self) -> str:
         """A readable, file-name-safe label: each name with its main parameter's value
         (``action-gaussian-sigma0.3``); the same for every spelling of the same perturbation."""
-        from robustvla import perturbations as P
-
         if self.text in ("clean", "mixed"):
             return self.text
         labels = []
@@ -136,7 +130,7 @@ class EnvSettings:
     envs_per_worker: int = 1
 
     def __post_init__(self):
-        from robustvla.envs.libero_env import check_physics
+        from robustvla.envs.libero_env import check_physics  # heavy: mujoco (robustvla.envs)
 
         check_physics(self.physics)
         if self.envs_per_worker < 1:
@@ -157,7 +151,7 @@ class Cell:
     env: EnvSettings = field(default_factory=EnvSettings)
 
     def __post_init__(self):
-        from robustvla import envs
+        from robustvla import envs  # heavy: mujoco
 
         envs.check_task(self.suite, self.task)
         PerturbationSpec(self.perturbation)
@@ -184,7 +178,7 @@ class Cell:
         count, so a cell can grow. So is ``env.physics``: the lean and robosuite control loops
         give the same states bit for bit (``tests/test_lean_physics.py``), so their episodes
         are one cell."""
-        from robustvla import envs
+        from robustvla import envs  # heavy: mujoco
 
         spec = PerturbationSpec(self.perturbation)
         params = self.to_params()

@@ -19,13 +19,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
+import yaml
 
-from robustvla.eval.harness import EXECUTORS, cell_dir, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
+from robustvla import perturbations as P
+from robustvla.eval.harness import EXECUTORS, cell_dir, cell_from_params, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
+from robustvla.profiles import get_profile
 
 
 @dataclass
@@ -81,8 +85,6 @@ class SweepConfig:
 
 def profile_env(profile) -> dict:
     """The env settings a profile evaluates with (resolution, visuals, action steps, episode limit)."""
-    from robustvla.profiles import get_profile
-
     prof = get_profile(profile)
     return {**prof.env_kwargs(), "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps}
 
@@ -93,8 +95,6 @@ def profile_sweep_defaults(profile) -> dict:
     >>> profile_sweep_defaults("smoke")["env"]["resolution"], profile_sweep_defaults("smoke")["episodes"]
     (64, 1)
     """
-    from robustvla.profiles import get_profile
-
     prof = get_profile(profile)
     return {"suite": prof.suite, "tasks": list(prof.tasks), "episodes": prof.episodes_per_cell, "env": profile_env(prof), "workers": prof.workers, "profile": prof.name}
 
@@ -103,8 +103,6 @@ def noise_sweep_config(profile, policy: str, include_expert: bool = True, pertur
     """Fig. 3a's sweep: ``policy`` (and the scripted expert as a reference) on clean and each
     perturbation at each noise level, on the profile's tasks; ``None`` takes the profile's
     ``sweep_perturbations``, ``levels``, ``sweep_episodes`` and ``workers``."""
-    from robustvla.profiles import get_profile
-
     prof = get_profile(profile)
     return SweepConfig.from_dict({
         **profile_sweep_defaults(prof),
@@ -134,12 +132,8 @@ def read_sweep_file(path: str | Path) -> dict:
         raise ValueError(f"sweep config {path} does not exist")
     text = path.read_text()
     if path.suffix in (".yaml", ".yml"):
-        import yaml
-
         data = yaml.safe_load(text) or {}
     elif path.suffix == ".toml":
-        import tomllib
-
         data = tomllib.loads(text)
     else:
         raise ValueError(f"sweep config must be .yaml, .yml or .toml, got {path.name}")
@@ -149,8 +143,6 @@ def read_sweep_file(path: str | Path) -> dict:
 
 
 def expand_perturbations(perturbations: list[str], levels: list[float] | None) -> list[str]:
-    from robustvla import perturbations as P
-
     items: list[str] = []
     for p in perturbations:
         items.extend(["clean", *P.names()] if p == "all" else [p])
@@ -204,8 +196,6 @@ def results_table(root: Path, cells: list[Cell] | None = None) -> pd.DataFrame:
     """One row per cell (policy, task, perturbation, modality, level, success rate, interval, ...).
 
     Without ``cells``, every cell folder under ``root`` (all its finished episodes)."""
-    from robustvla.eval.harness import cell_from_params
-
     if cells is None:
         cells = []
         for f in sorted(Path(root).glob("*/cell.json")):
@@ -250,8 +240,6 @@ def modality_summary(df: pd.DataFrame) -> pd.DataFrame:
     """The paper's Table 1 shape: success rate per perturbation (rows) and policy (columns),
     averaged over tasks, plus per-modality averages and the average over all perturbations
     (clean excluded from the averages, as in the paper)."""
-    from robustvla import perturbations as P
-
     if df.empty:
         raise ValueError("no results to summarise")
     per = df.groupby(["policy", "perturbation"], as_index=False)["success_rate"].mean()

@@ -26,8 +26,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from robustvla import perturbations as P
+from robustvla import pipeline
+from robustvla.eval.harness import PolicyLoadError, episode_outcome, load_episodes, policy_version
 from robustvla.eval.stats import mcnemar_exact, wilson_interval
-from robustvla.eval.sweep import SweepConfig, build_cells, episode_table, profile_sweep_defaults
+from robustvla.eval.sweep import SweepConfig, build_cells, episode_table, profile_sweep_defaults, run_sweep
 from robustvla.perturbations import MODALITIES
 from robustvla.eval.table1_report import table1_report
 from robustvla.eval.table1_stats import table1_statistics
@@ -37,8 +40,6 @@ from robustvla.profiles import get_profile
 
 def table1_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
     """Clean + the 17 perturbations at their paper defaults, on the profile's tasks."""
-    from robustvla.profiles import get_profile
-
     prof = get_profile(profile)
     return SweepConfig.from_dict(
         {
@@ -88,8 +89,6 @@ def paired_table_from_episodes(eps: pd.DataFrame, a: str, b: str) -> pd.DataFram
     average); an average row pools every episode of its perturbations, and its McNemar test is
     over all of them. Errored episodes are left out of every rate and counted in ``a_errors`` /
     ``b_errors``; a row with one is not ``complete``."""
-    from robustvla import perturbations as P
-
     if eps.empty:
         raise ValueError("no finished episodes in these cells")
     pairs = _pair(eps, a, b)
@@ -138,9 +137,9 @@ def training_summary(policies: dict[str, str]) -> pd.DataFrame:
     """What each compared policy is, read from its MLflow training run: start point, objective,
     steps, learning rate, wall time, speed, final component losses and (robust methods) the UCB
     balancer's pulls per arm. ``policies`` maps a label to ``mlflow:<run id>``."""
-    import mlflow
+    import mlflow  # heavy: mlflow
 
-    from robustvla.policies.loading import strip_mlflow_scheme
+    from robustvla.policies.loading import strip_mlflow_scheme  # heavy: torch and lerobot (robustvla.policies)
 
     rows = []
     for label, spec in policies.items():
@@ -256,8 +255,6 @@ def table1_policies(profile, columns: list[Table1Column], progress: bool = True)
     """The columns with their policy specs: every trained column is the shared baseline
     fine-tuned with its method and seed (:func:`robustvla.pipeline.finetuned_policy`, trained
     when missing); BYOVLA wraps the control (``byovla:<control spec>``) at run time."""
-    from robustvla import pipeline
-
     prof = get_profile(profile)
     out = []
     for c in columns:
@@ -284,9 +281,6 @@ def run_table1_sweeps(profile, columns: list[Table1Column], root: Path | None = 
     ``not yet evaluated (<why>)`` and the other columns go on. Columns with the same episode
     count run as one sweep (one pool, envs built once, every policy on a cell before the next
     cell); when a policy of such a group fails to load, its columns run one by one."""
-    from robustvla.eval.harness import PolicyLoadError, policy_version
-    from robustvla.eval.sweep import run_sweep
-
     status = {}
     for c in columns:
         if not c.spec:
@@ -319,8 +313,6 @@ def table1_episode_rows(profile, columns: list[Table1Column], root: Path) -> pd.
     """One row per stored episode of the evaluated columns (:data:`EPISODE_COLUMNS`): ``policy``
     is the column label, ``run`` its MLflow training run, ``checkpoint`` the policy version the
     results are keyed by, ``outcome`` success / failure / error."""
-    from robustvla.eval.harness import episode_outcome, load_episodes
-
     rows = []
     for c in columns:
         if not c.evaluated:
@@ -335,14 +327,14 @@ def table1_episode_rows(profile, columns: list[Table1Column], root: Path) -> pd.
 
 def budget_table(columns: list[Table1Column], block: int) -> pd.DataFrame:
     """:func:`robustvla.robust.history.run_budget_check` of every trained column's run."""
-    from robustvla.robust.history import run_budget_check
+    from robustvla.robust.history import run_budget_check  # heavy: torch, lerobot and mlflow
 
     return pd.DataFrame([{"policy": c.label, "method": c.method, "run": c.run, **run_budget_check(c.run, block)} for c in columns if c.run and c.method != "byovla"])
 
 
 def budget_block(profile) -> int:
     """The budget check's block: 1,000 steps, or half the fine-tune when that is shorter (smoke)."""
-    from robustvla.robust.history import BUDGET_BLOCK
+    from robustvla.robust.history import BUDGET_BLOCK  # heavy: torch, lerobot and mlflow
 
     return max(1, min(BUDGET_BLOCK, get_profile(profile).finetune_steps // 2))
 

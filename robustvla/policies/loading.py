@@ -13,10 +13,17 @@ queries whose tokens did not decode are counted per episode in ``PolicyRunner.ep
 
 from __future__ import annotations
 
+import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
 import torch
+from lerobot.configs import PreTrainedConfig
+
+from robustvla.policies.openvla import RobustOpenVLAConfig, RobustOpenVLAPolicy
+from robustvla.policies.pi0 import RobustPI0Config, RobustPI0Policy, load_pre_post_processors
+from robustvla.policies.pi0_fast import RobustPI0FastConfig, RobustPI0FastPolicy
 
 # env observation key -> dataset feature (robustvla.data.features, lerobot's LIBERO names)
 CAMERA_TO_FEATURE = {"image": "observation.images.image", "image2": "observation.images.image2"}
@@ -74,7 +81,7 @@ def resolve_checkpoint(source: str | Path) -> Path:
     """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id
     (bare or as ``mlflow:<run id>``), or a registered model version ``models:/<name>/<version>``."""
     if isinstance(source, str) and source.startswith("models:/"):
-        from robustvla.track.registry import resolve_model_uri
+        from robustvla.track.registry import resolve_model_uri  # heavy: mlflow
 
         return resolve_model_uri(source)
     source = strip_mlflow_scheme(source)
@@ -84,13 +91,11 @@ def resolve_checkpoint(source: str | Path) -> Path:
             if (cand / "config.json").exists() and (cand / "model.safetensors").exists():
                 return cand
         raise FileNotFoundError(f"{path} holds no checkpoint (config.json + model.safetensors, or a pretrained_model/ folder)")
-    import re
-
     if not re.fullmatch(r"[0-9a-f]{32}", str(source)):
         raise FileNotFoundError(f"{source!r} is neither a checkpoint folder nor an MLflow run id")
-    import mlflow
+    import mlflow  # heavy: mlflow, only for a run id
 
-    from robustvla.track import setup_mlflow
+    from robustvla.track import setup_mlflow  # heavy: mlflow
 
     setup_mlflow()
     try:
@@ -109,10 +114,6 @@ class CheckpointError(ValueError):
 
 def _policy_classes() -> dict:
     """config class -> policy class of every policy ``robustvla train`` writes."""
-    from robustvla.policies.openvla import RobustOpenVLAConfig, RobustOpenVLAPolicy
-    from robustvla.policies.pi0 import RobustPI0Config, RobustPI0Policy
-    from robustvla.policies.pi0_fast import RobustPI0FastConfig, RobustPI0FastPolicy
-
     return {RobustPI0Config: RobustPI0Policy, RobustPI0FastConfig: RobustPI0FastPolicy, RobustOpenVLAConfig: RobustOpenVLAPolicy}
 
 
@@ -126,9 +127,6 @@ def load_policy(source: str | Path, seed: int = 0, device: str | None = None, n_
         from robustvla.policies.lerobot_policy import load_lerobot_policy  # lerobot's factory: a heavy import
 
         return load_lerobot_policy(source, seed=seed, device=device, n_action_steps=n_action_steps)
-    from robustvla.policies.pi0 import load_pre_post_processors
-
-    from lerobot.configs import PreTrainedConfig
 
     classes = _policy_classes()
 
@@ -159,10 +157,8 @@ def strip_mlflow_scheme(source: str | Path) -> str | Path:
 def policy_version(source: str | Path) -> str:
     """Content hash of a checkpoint's weights and config (16 hex digits): evaluation results are
     keyed by it, so results of different weights are never mixed."""
-    import hashlib
-
     if isinstance(source, str) and source.startswith("lerobot:"):
-        from robustvla.policies.lerobot_policy import lerobot_policy_version
+        from robustvla.policies.lerobot_policy import lerobot_policy_version  # cycle: lerobot_policy imports this module
 
         return lerobot_policy_version(source)
     path = resolve_checkpoint(source)

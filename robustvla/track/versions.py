@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import platform
 from importlib import metadata
+from pathlib import Path
 
 TRACKED_PACKAGES = ("lerobot", "torch", "mujoco", "robosuite", "hf-libero")
 
@@ -19,17 +22,13 @@ def package_versions(packages: tuple[str, ...] = TRACKED_PACKAGES) -> dict[str, 
 
 def machine_description() -> str:
     """The machine a result was measured on, in words: CPU model, cores, GPU (reports say it)."""
-    import os
-    import platform
-    from pathlib import Path
-
     cpu = platform.processor() or platform.machine()
     info = Path("/proc/cpuinfo")
     if info.exists():
         names = [line.split(":", 1)[1].strip() for line in info.read_text().splitlines() if line.startswith("model name")]
         cpu = names[0] if names else cpu
     try:
-        import torch
+        import torch  # heavy and optional: torch
 
         gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
     except ImportError:
