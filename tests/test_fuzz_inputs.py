@@ -17,7 +17,8 @@ from robustvla import perturbations as P  # noqa: E402
 from robustvla.eval import harness  # noqa: E402
 from robustvla.eval.specs import PerturbationSpec  # noqa: E402
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+# derandomized: CI runs the same 60 generated cases every time (the campaign in benchmarks/faults.py draws new ones)
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
 
 
 class WorkStarted(Exception):

@@ -196,6 +196,7 @@ def make(name: str, level: float | None = None, **params: Any) -> Perturbation:
     if unknown:
         raise ValueError(f"unknown parameter(s) {unknown} for {name!r}; valid parameters: "
                          f"{', '.join(valid)}")
+    _check_param_types(cls, name, params)
     kwargs: dict[str, Any] = {}
     if level is not None:
         level = float(level)
@@ -206,6 +207,26 @@ def make(name: str, level: float | None = None, **params: Any) -> Perturbation:
     obj = cls(**kwargs)
     obj.level = level
     return obj
+
+
+def _check_param_types(cls: type, name: str, params: dict[str, Any]) -> None:
+    """A ``ValueError`` for a parameter whose value is not of its default's kind (a number for a
+    number, a bool for a bool, a string for a string), before the perturbation is built."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+    for key, value in params.items():
+        default = defaults.get(key, dataclasses.MISSING)
+        if default is dataclasses.MISSING or default is None:
+            continue
+        if isinstance(default, bool):
+            ok, kind = isinstance(value, bool), "true or false"
+        elif isinstance(default, (int, float)):
+            ok, kind = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
+        elif isinstance(default, str):
+            ok, kind = isinstance(value, str), "a string"
+        else:
+            continue
+        if not ok:
+            raise ValueError(f"parameter {key!r} of {name!r} must be {kind} (default {default!r}), got {value!r}")
 
 
 def _require(cond: bool, msg: str) -> None:
