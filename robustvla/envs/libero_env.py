@@ -50,6 +50,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from robustvla.envs.camera_env import CameraObservations
 from robustvla.envs.fast_visuals import simplify_visual_meshes
 from robustvla.envs.libero_setup import ensure_libero
 
@@ -127,7 +128,7 @@ def instruction_space() -> spaces.Text:
     return spaces.Text(MAX_INSTRUCTION_LEN, charset=_CHARSET)
 
 
-class LiberoEnv(gym.Env):
+class LiberoEnv(CameraObservations, gym.Env):
     """One LIBERO task (suite, task id) as a gymnasium env; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -282,30 +283,6 @@ class LiberoEnv(gym.Env):
         quat_xyzw = convert_quat(np.array(data.get_body_xquat(robot.robot_model.eef_name)), to="xyzw")
         gripper = data.qpos[robot._ref_gripper_joint_pos_indexes]
         return np.concatenate([eef_pos, quat_to_axis_angle(quat_xyzw), gripper]).astype(np.float32)
-
-    #: the last rendered frames, repeated (as copies) on the steps that do not render
-    _frames: dict[str, np.ndarray] | None = None
-
-    def _observation(self, render: bool) -> dict[str, Any]:
-        """The observation; ``pixels`` are new frames when ``render`` (or none was rendered
-        yet), else copies of the last ones. The state is read before rendering: a render runs
-        the forward kinematics first, and the state is the one the physics step left."""
-        obs: dict[str, Any] = {"agent_pos": self.agent_pos(), "task": self.instruction}
-        if render or self._frames is None:
-            self._frames = self.render_cameras()
-            obs["pixels"] = self._frames
-        else:
-            obs["pixels"] = {k: v.copy() for k, v in self._frames.items()}
-        return obs
-
-    def render(self) -> np.ndarray:
-        """Agent-view frame at the current state (gymnasium ``rgb_array``)."""
-        cams = self.cameras
-        try:
-            self.cameras = ("image",)
-            return self.render_cameras()["image"]
-        finally:
-            self.cameras = cams
 
     # ------------------------------------------------------------------ state
     def get_sim_state(self) -> np.ndarray:

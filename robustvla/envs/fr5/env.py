@@ -51,6 +51,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from robustvla.envs.camera_env import CameraObservations
 from robustvla.envs.fr5 import model as M
 from robustvla.envs.fr5.controller import CONTROL_DT, HOME, DiffIKController
 from robustvla.envs.fr5.objects import CLUTTER, OBJECTS, footprint_radius
@@ -78,7 +79,9 @@ def _close_renderers() -> None:
 
 
 def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
-    """robosuite's ``quat2axisangle`` (the LIBERO state's convention), in numpy."""
+    """robosuite's ``quat2axisangle`` (the LIBERO state's convention), in numpy: the same
+    formula as :func:`robustvla.envs.libero_env.quat_to_axis_angle` without importing robosuite
+    (slow to import, and the FR5 twin needs nothing else of it)."""
     q = np.array(quat_xyzw, dtype=np.float64)
     w = min(1.0, max(-1.0, q[3]))
     den = math.sqrt(1.0 - w * w)
@@ -87,7 +90,7 @@ def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
     return q[:3] * 2.0 * math.acos(w) / den
 
 
-class FR5Env(gym.Env):
+class FR5Env(CameraObservations, gym.Env):
     """One FR5 task (0..3) as a gymnasium env; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -322,25 +325,6 @@ class FR5Env(gym.Env):
         self.timers["render_seconds"] += time.perf_counter() - t0
         return out
 
-    def _observation(self, render: bool) -> dict[str, Any]:
-        obs: dict[str, Any] = {"agent_pos": self.agent_pos(), "task": self.instruction}
-        if render or self._frames is None:
-            self._frames = self.render_cameras()
-            obs["pixels"] = self._frames
-        else:
-            obs["pixels"] = {k: v.copy() for k, v in self._frames.items()}
-        return obs
-
-    def render(self) -> np.ndarray:
-        """External-camera frame at the current state (gymnasium ``rgb_array``)."""
-        cams = self.cameras
-        try:
-            self.cameras = ("image",)
-            return self.render_cameras()["image"]
-        finally:
-            self.cameras = cams
-
-    # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """A new placement: from the env's generator (seeded by ``seed``), or evaluation
         placement ``options["init_state"]`` (0..49)."""
