@@ -188,7 +188,9 @@ def test_two_processes_under_accelerate_take_the_same_step_as_one(fake_path, sto
     mlflow.set_tracking_uri(store)
     assert losses == pytest.approx(one.losses, abs=1e-6)
     w2, w1 = _weights(pretrained), _weights(one.checkpoint_dir)
-    assert max((w2[k] - w1[k]).abs().max().item() for k in w1) < 1e-6
+    # AdamW divides by sqrt(v): where a gradient is near zero, the all-reduce's other summation
+    # order moves the step by a few ulps more than the loss (seen: 1.5e-6); a broken DDP is ~1e-3
+    assert max((w2[k] - w1[k]).abs().max().item() for k in w1) < 1e-5
 
 
 def test_init_from_starts_a_fine_tune_from_the_checkpoint(fake_path, store, tmp_path):

@@ -11,8 +11,8 @@ the run's identity), ``reseed(seed)`` (every step, from the checkpointed noise g
 logged every ``TrainArgs.arm_gap_every`` steps).
 
 Example:
-    >>> sorted(METHODS)
-    ['baseline', 'dr', 'no_in', 'no_out', 'no_ucb', 'robustvla']
+    >>> {'baseline', 'dr', 'no_in', 'no_out', 'no_ucb', 'robustvla'} <= set(METHODS)  # the paper's (tests may register more)
+    True
     >>> get_method("robust")
     Traceback (most recent call last):
     ...
