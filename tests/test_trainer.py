@@ -124,7 +124,6 @@ def test_kill_and_resume_reproduces_the_uninterrupted_run(fake_path, store, tmp_
     assert mlflow.get_run(resumed.run_id).info.status == "FINISHED"
 
 
-@register_method("nan_at_step_6")
 @dataclasses.dataclass
 class _NaNAtStep6:
     calls: int = 0
@@ -135,7 +134,15 @@ class _NaNAtStep6:
         return {"loss": loss * float("nan") if self.calls >= 6 else loss}
 
 
-def test_nan_loss_stops_cleanly_keeping_the_last_good_checkpoint(fake_path, store, tmp_path):
+@pytest.fixture
+def nan_method():
+    """The method registered for this test only (the registry is shared by every test and doctest)."""
+    register_method("nan_at_step_6")(_NaNAtStep6)
+    yield "nan_at_step_6"
+    METHODS.pop("nan_at_step_6")
+
+
+def test_nan_loss_stops_cleanly_keeping_the_last_good_checkpoint(fake_path, store, tmp_path, nan_method):
     import mlflow
 
     from robustvla.policies import load_policy
