@@ -1,4 +1,4 @@
-"""The observation contract robustvla's envs share (LIBERO's tasks and the FR5 twin).
+"""The step and observation contract robustvla's envs share (LIBERO's tasks and the FR5 twin).
 
 Every observation holds ``agent_pos``, ``task`` and ``pixels`` (one frame per camera), on every
 step: a step that does not render (``render_every``) returns a copy of the last rendered frames,
@@ -8,16 +8,34 @@ from a kept one.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
 
 
-class CameraObservations:
-    """Mixin for an env with ``cameras``, ``instruction``, ``agent_pos()`` and ``render_cameras()``:
-    the observation dict with the last-frame rule, and gymnasium's ``render`` (the main camera)."""
+class SimCameraEnv:
+    """Mixin for an env with ``cameras``, ``instruction``, ``agent_pos()``, ``render_cameras()``,
+    ``_control_step(action)``, ``check_success()`` and the counters ``step_count``,
+    ``render_every``, ``max_episode_steps``, ``init_state_index``, ``timers``: gymnasium's
+    ``step`` (a 7-d action clipped to [-1, 1], success terminates), the observation dict with the
+    last-frame rule, and ``render`` (the main camera)."""
 
     _frames: dict[str, np.ndarray] | None = None
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (7,):
+            raise ValueError(f"expected a 7-d action, got shape {action.shape}")
+        t0 = time.perf_counter()
+        self._control_step(np.clip(action, -1.0, 1.0))
+        self.timers["physics_seconds"] += time.perf_counter() - t0
+        self.step_count += 1
+        success = self.check_success()
+        render = self.step_count % self.render_every == 0
+        truncated = self.step_count >= self.max_episode_steps and not success
+        info = {"success": success, "is_success": success, "rendered": render, "step": self.step_count, "init_state": self.init_state_index}
+        return self._observation(render=render), float(success), success, truncated, info
 
     def _observation(self, render: bool) -> dict[str, Any]:
         """The observation; ``pixels`` are new frames when ``render`` (or none was rendered yet),

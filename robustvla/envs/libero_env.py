@@ -50,7 +50,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from robustvla.envs.camera_env import CameraObservations
+from robustvla.envs.camera_env import SimCameraEnv
 from robustvla.envs.fast_visuals import simplify_visual_meshes
 from robustvla.envs.libero_setup import ensure_libero
 
@@ -128,7 +128,7 @@ def instruction_space() -> spaces.Text:
     return spaces.Text(MAX_INSTRUCTION_LEN, charset=_CHARSET)
 
 
-class LiberoEnv(CameraObservations, gym.Env):
+class LiberoEnv(SimCameraEnv, gym.Env):
     """One LIBERO task (suite, task id) as a gymnasium env; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -380,20 +380,6 @@ class LiberoEnv(CameraObservations, gym.Env):
             self._lean.step(action)
         else:
             self._rs.step(action)
-
-    def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (7,):
-            raise ValueError(f"expected a 7-d action, got shape {action.shape}")
-        t0 = time.perf_counter()
-        self._control_step(np.clip(action, -1.0, 1.0))
-        self.timers["physics_seconds"] += time.perf_counter() - t0
-        self.step_count += 1
-        success = self.check_success()
-        render = self.step_count % self.render_every == 0
-        truncated = self.step_count >= self.max_episode_steps and not success
-        info = {"success": success, "is_success": success, "rendered": render, "step": self.step_count, "init_state": self.init_state_index}
-        return self._observation(render=render), float(success), success, truncated, info
 
     def close(self):
         if getattr(self, "_rs", None) is not None:

@@ -51,7 +51,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from robustvla.envs.camera_env import CameraObservations
+from robustvla.envs.camera_env import SimCameraEnv
 from robustvla.envs.fr5 import model as M
 from robustvla.envs.fr5.controller import CONTROL_DT, HOME, DiffIKController
 from robustvla.envs.fr5.objects import CLUTTER, OBJECTS, footprint_radius
@@ -90,7 +90,7 @@ def quat_to_axis_angle(quat_xyzw: np.ndarray) -> np.ndarray:
     return q[:3] * 2.0 * math.acos(w) / den
 
 
-class FR5Env(CameraObservations, gym.Env):
+class FR5Env(SimCameraEnv, gym.Env):
     """One FR5 task (0..3) as a gymnasium env; see the module docstring."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -379,20 +379,6 @@ class FR5Env(CameraObservations, gym.Env):
             self.data.ctrl[self._gripper_act] = self._gripper_target
             mujoco.mj_step(self.model, self.data)
         self._arm_ctrl = goal
-
-    def step(self, action):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (7,):
-            raise ValueError(f"expected a 7-d action, got shape {action.shape}")
-        t0 = time.perf_counter()
-        self._control_step(np.clip(action, -1.0, 1.0))
-        self.timers["physics_seconds"] += time.perf_counter() - t0
-        self.step_count += 1
-        success = self.check_success()
-        render = self.step_count % self.render_every == 0
-        truncated = self.step_count >= self.max_episode_steps and not success
-        info = {"success": success, "is_success": success, "rendered": render, "step": self.step_count, "init_state": self.init_state_index}
-        return self._observation(render=render), float(success), success, truncated, info
 
     def close(self):
         if self._renderer is not None:
