@@ -293,3 +293,100 @@ def test_action_units_follow_the_normalisation():
     assert normalized_per_raw(stats, "QUANTILES").tolist() == pytest.approx([1.0, 4.0])
     with pytest.raises(ValueError, match="MEAN_STD or QUANTILES"):
         normalized_per_raw(stats, "MINMAX")
+
+
+def _word_tokenizer(folder: Path, texts) -> Path:
+    """A word-level stand-in for PaliGemma's tokenizer, which is hub-only (the tests run offline)."""
+    from tokenizers import Tokenizer, models, pre_tokenizers
+    from transformers import PreTrainedTokenizerFast
+
+    split = pre_tokenizers.Whitespace()
+    words = sorted({w for t in texts for w, _ in split.pre_tokenize_str(t)})
+    tok = Tokenizer(models.WordLevel({w: i for i, w in enumerate(["<pad>", "<bos>", "<eos>", "<unk>", *words])}, unk_token="<unk>"))
+    tok.pre_tokenizer = split
+    PreTrainedTokenizerFast(tokenizer_object=tok, pad_token="<pad>", bos_token="<bos>", eos_token="<eos>", unk_token="<unk>").save_pretrained(folder)
+    return folder
+
+
+def _save_lerobot_pi0(folder: Path, fake_path: Path, monkeypatch) -> tuple[Path, dict]:
+    """A tiny lerobot ``PI0Policy`` saved by lerobot's own ``save_pretrained`` with lerobot's pi0
+    pipelines (its tokenizer step pointed at a local tokenizer), normalising with stats that are
+    not the demos' (mean 5, std 2)."""
+    import lerobot.policies.pi0.processor_pi0 as lerobot_pi0_processor
+    from lerobot.processor import TokenizerProcessorStep
+
+    from robustvla.policies.pi0 import make_pi0_config
+    from robustvla.policies.pi0.compat import build_lerobot_pi0
+    from robustvla.policies.pi0.configuration import libero_policy_features
+
+    demos = InMemoryDemos(__import__("robustvla.data", fromlist=["open_dataset"]).open_dataset(str(fake_path)), chunk_size=10)
+    tokenizer = _word_tokenizer(folder.parent / "tokenizer", demos.tasks)
+    inputs, outputs = libero_policy_features(demos.resolution, demos.image_keys)
+    torch.manual_seed(0)
+    ref = build_lerobot_pi0(make_pi0_config("tiny-lerobot", input_features=inputs, output_features=outputs, chunk_size=10, n_action_steps=5))
+    ref.save_pretrained(folder)
+    monkeypatch.setattr(lerobot_pi0_processor, "TokenizerProcessorStep", lambda **kw: TokenizerProcessorStep(**{**kw, "tokenizer_name": str(tokenizer)}))
+    stats = {k: {"mean": torch.full((n,), 5.0), "std": torch.full((n,), 2.0)} for k, n in (("observation.state", 8), ("action", 7))}
+    for proc in lerobot_pi0_processor.make_pi0_pre_post_processors(ref.config, stats):
+        proc.save_pretrained(folder)
+    return folder, {k: v.detach().clone() for k, v in ref.state_dict().items()}
+
+
+def test_init_from_a_lerobot_pi0_fine_tunes_it_with_its_own_pipelines_and_the_demos_stats(fake_path, store, tmp_path, monkeypatch):
+    """``train --init-from lerobot:<folder> --method robustvla``: the weights are lerobot's (lr
+    1e-12 keeps them), the processors the checkpoint's own, the normaliser the demos'."""
+    import mlflow
+
+    from robustvla.cli import main
+    from robustvla.policies.pi0.processor import load_pre_post_processors
+
+    folder, ref_weights = _save_lerobot_pi0(tmp_path / "lerobot_pi0", fake_path, monkeypatch)
+    out = tmp_path / "ft"
+    rc = main(["train", "--dataset", str(fake_path), "--size", "tiny-lerobot", "--method", "robustvla", "--init_from", f"lerobot:{folder}",
+               "--steps", "2", "--batch_size", "4", "--lr", "1e-12", "--min_lr", "1e-13", "--warmup_steps", "1", "--profile", "smoke",
+               "--no-progress", "--out_dir", str(out)])
+    assert rc == 0
+    run = mlflow.search_runs(experiment_names=["robustvla/smoke/train"], output_format="list")[0]
+    assert run.info.status == "FINISHED" and run.data.params["train.init_from"] == f"lerobot:{folder}"
+    assert "train/in" in run.data.metrics and "train/out" in run.data.metrics  # the robust objective ran
+    ckpt = next(out.rglob("model.safetensors")).parent
+    weights = _weights(ckpt)
+    assert set(weights) == set(ref_weights) and all(torch.allclose(ref_weights[k], weights[k], rtol=0, atol=1e-9) for k in weights)
+    pre, _ = load_pre_post_processors(ckpt)
+    names = [type(s).__name__ for s in pre.steps]
+    assert "TokenizerProcessorStep" in names and "Pi0NewLineProcessor" in names  # the checkpoint's own pipeline
+    norm = next(s for s in pre.steps if type(s).__name__ == "NormalizerProcessorStep")
+    demos = InMemoryDemos(__import__("robustvla.data", fromlist=["open_dataset"]).open_dataset(str(fake_path)), chunk_size=10)
+    torch.testing.assert_close(torch.as_tensor(norm.stats["action"]["mean"]).float(), torch.as_tensor(demos.stats["action"]["mean"]).float())
+
+
+def test_init_from_a_lerobot_policy_that_is_not_pi0_fails_naming_the_valid_type(fake_path, store, tmp_path):
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    from robustvla.policies.loading import CheckpointError
+    from robustvla.policies.pi0.configuration import libero_policy_features
+
+    inputs, outputs = libero_policy_features(64, ("observation.images.image", "observation.images.image2"))
+    ACTConfig(input_features=inputs, output_features=outputs, pretrained_backbone_weights=None, device="cpu").save_pretrained(tmp_path / "act")
+    with pytest.raises(CheckpointError, match="is a lerobot 'act' policy; RobustVLA fine-tuning starts from lerobot pi0"):
+        train(_args(fake_path, steps=2, size="tiny-lerobot", method="robustvla", init_from=f"lerobot:{tmp_path / 'act'}"), progress=False, out_dir=tmp_path / "bad")
+    with pytest.raises(ValueError, match="fine-tunes policy 'pi0'; got policy 'openvla'"):
+        train(_args(fake_path, steps=2, policy="openvla", init_from=f"lerobot:{tmp_path / 'act'}"), progress=False, out_dir=tmp_path / "bad2")
+
+
+def test_a_run_is_keyed_by_content_not_by_where_its_data_and_start_live(fake_path, store, tmp_path):
+    """The same demonstrations at another path, and the same start weights named by folder
+    instead of run id, are the same run (reused); the paths are logged, not keyed."""
+    import mlflow
+
+    base = train(_args(fake_path, steps=2), progress=False, out_dir=tmp_path / "base")
+    moved = tmp_path / "moved_dataset"
+    shutil.copytree(fake_path, moved)
+    again = train(_args(moved, steps=2), progress=False, out_dir=tmp_path / "again")
+    assert again.reused and again.run_id == base.run_id
+    tune = train(_args(fake_path, steps=2, init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "ft")
+    same_start = train(_args(moved, steps=2, init_from=str(base.checkpoint_dir)), progress=False, out_dir=tmp_path / "ft2")
+    assert same_start.reused and same_start.run_id == tune.run_id
+    params = mlflow.get_run(tune.run_id).data.params
+    assert params["train.dataset"] == str(fake_path) and params["init.source"] == f"mlflow:{base.run_id}"
+    assert train(_args(fake_path, steps=2, seed=1), progress=False, out_dir=tmp_path / "other").run_id != base.run_id  # what it computes still keys it

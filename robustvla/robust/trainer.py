@@ -69,6 +69,7 @@ from robustvla.policies.pi0.sizes import get_size
 from robustvla.policies.pi0_fast import FastActionTokenizer, RobustPI0FastPolicy, make_pi0_fast_config, make_pi0_fast_pre_post_processors, quantile_normalize
 from robustvla.profiles import PROJECT_ROOT, get_profile
 from robustvla.robust.data import InMemoryDemos, normalized_per_raw
+from robustvla.robust.lerobot_init import is_lerobot_spec, lerobot_pi0_processors, load_lerobot_pi0_weights
 from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
@@ -92,7 +93,7 @@ class TrainArgs:
     batch_size: int = 64  # global batch (split over processes)
     seed: int = 0  # training seed: batch order, shifts, flow noise and times
     profile: str = "cpu"  # names the MLflow experiment robustvla/<profile>/train
-    init_from: str | None = None  # fine-tune: a checkpoint folder, run id or mlflow:<run id> whose (EMA) weights start the run
+    init_from: str | None = None  # fine-tune: a checkpoint folder, run id, mlflow:<run id> or lerobot:<folder or hub id> (a lerobot pi0) whose weights start the run
     # policy
     chunk_size: int = 10  # H, actions per query
     n_action_steps: int = 5  # executed per query at evaluation
@@ -277,6 +278,8 @@ def build_policy(args: TrainArgs, demos, device: str = "cpu"):
         raise ValueError(f"unknown policy {args.policy!r}; valid policies: {', '.join(POLICIES)}")
     if args.normalization not in ("MEAN_STD", "QUANTILES"):
         raise ValueError(f"normalization must be MEAN_STD or QUANTILES, got {args.normalization!r}")
+    if is_lerobot_spec(args.init_from) and args.policy != "pi0":
+        raise ValueError(f"init_from {args.init_from!r} (a lerobot checkpoint) fine-tunes policy 'pi0'; got policy {args.policy!r}")
     if args.policy != "pi0":
         return _build_token_policy(args, demos, device)
     inputs, outputs = libero_policy_features(demos.resolution, demos.image_keys)
@@ -290,7 +293,10 @@ def build_policy(args: TrainArgs, demos, device: str = "cpu"):
     )
     stats = {k: {s: torch.as_tensor(v, dtype=torch.float32) for s, v in demos.stats[k].items()} for k in ("observation.state", "action")}
     policy = RobustPI0Policy(config).to(device)
-    pre, post = make_pi0_pre_post_processors(config, stats)
+    if is_lerobot_spec(args.init_from):  # a lerobot pi0: its own pipelines (tokenizer, image steps), the demos' stats
+        pre, post = lerobot_pi0_processors(args.init_from, config, stats, device)
+    else:
+        pre, post = make_pi0_pre_post_processors(config, stats)
     _preprocess_on(pre, device)
     return policy, pre, post
 
@@ -356,16 +362,25 @@ def _load_init_weights(policy: nn.Module, source: str) -> dict:
     return {"source": str(source), "version": policy_version(path)}
 
 
-def _run_params(args: TrainArgs, demos, policy, init: dict | None, method) -> dict:
-    """The run's params (their hash keys the run): the arguments, the data, the policy, the
-    fine-tune source and the method's hyperparameters (robust methods only)."""
-    return {
-        "train": args.identity(),
+def _run_params(args: TrainArgs, demos, policy, init: dict | None, method) -> tuple[dict, dict]:
+    """(key, where): the run's params. ``key`` (its hash keys the run) is what the run computes
+    from: the arguments, the data's content, the policy, the fine-tune start's content hash and
+    the method's hyperparameters (robust methods only). ``where`` is logged beside them but keys
+    nothing: where the data and the start live (a dataset path, an MLflow run id), so that the
+    same run computed on another machine, or imported from a bundle
+    (:mod:`robustvla.track.bundles`), has the same key."""
+    train = args.identity()
+    where = {"train": {k: train.pop(k) for k in ("dataset", "init_from") if k in train}}
+    key = {
+        "train": train,
         "data": {"frames": len(demos), "episodes": demos.num_episodes, "tasks": len(demos.tasks), "fingerprint": demos.fingerprint(), "resolution": demos.resolution},
         "policy": {"size": args.size, **policy.num_parameters(), "image_resolution": policy.config.image_resolution[0], "max_action_dim": policy.config.max_action_dim},
-        **({"init": init} if init else {}),
+        **({"init": {"version": init["version"]}} if init else {}),
         **({"method": method.params()} if hasattr(method, "params") else {}),
     }
+    if init:
+        where["init"] = {"source": init["source"]}
+    return key, where
 
 
 def _to_float(x) -> float:
@@ -545,7 +560,10 @@ def train(
     shift_px = args.shift_px if args.shift_px is not None else max(1, demos.resolution // 16)
     torch.manual_seed(args.seed)  # weight init
     policy, preprocessor, postprocessor = build_policy(args, demos, device=str(procs.device))
-    init = _load_init_weights(policy, args.init_from) if args.init_from else None
+    if is_lerobot_spec(args.init_from):
+        init = load_lerobot_pi0_weights(policy, args.init_from)
+    else:
+        init = _load_init_weights(policy, args.init_from) if args.init_from else None
     if hasattr(method, "check_policy"):  # e.g. an output term the policy's head does not define
         method.check_policy(policy)
     if hasattr(method, "set_action_units"):  # e.g. an action ball in raw (env) units
@@ -553,11 +571,11 @@ def train(
     policy.train()
     state = TrainState.create(args, policy, len(demos), method)
     objective = accelerator.prepare(Objective(policy, method))
-    run_params = _run_params(args, demos, policy, init, method)
+    run_params, where = _run_params(args, demos, policy, init, method)
 
     # the profile's other settings (evaluation sizes, ...) are logged but do not key the run:
     # changing how a profile evaluates never retrains its policies
-    with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, profile.to_params()) as (status, run_id):
+    with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, {**profile.to_params(), **where}) as (status, run_id):
         if status == "finished":
             return _finished_result(run_id)
         work = Path(out_dir) if out_dir is not None else PROJECT_ROOT / "outputs" / "train" / run_id
