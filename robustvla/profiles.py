@@ -49,6 +49,9 @@ class Profile:
     sweep_perturbations: tuple[str, ...] = ("action/gaussian", "observation/gaussian", "environment/external_force", "instruction/adversarial")
     sweep_episodes: int = 10  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
     workers: int = 2
+    # episodes each worker steps in lockstep, the policy queried once for all of them (eval.lockstep;
+    # above 1 it is part of the cell key: batched products round otherwise than batch 1)
+    envs_per_worker: int = 4
     # --- robust fine-tuning (Table 1's protocol): every trained column starts from the same
     # baseline checkpoint and trains finetune_steps at batch_size on the same demonstrations with
     # the same optimiser settings; the control ("pi0") is the clean objective for those steps ---
@@ -110,6 +113,7 @@ PROFILES: dict[str, Profile] = {
         sweep_perturbations=("action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),
         sweep_episodes=1,
         workers=1,
+        envs_per_worker=1,
         finetune_steps=4,
         table1_episodes=1,
         table1_minor_episodes=1,
@@ -142,6 +146,7 @@ PROFILES: dict[str, Profile] = {
         quickstart_steps=100,
         sweep_episodes=50,
         workers=8,
+        envs_per_worker=1,  # not measured on a GPU machine yet
         finetune_steps=5_000,
         finetune_lr=2.5e-5,
         table1_episodes=50,

@@ -170,3 +170,18 @@ def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_policy,
         assert _digests(harness.load_episodes(cell, tmp_path)) == first
     finally:
         harness._close_cached_envs()
+
+
+def test_only_flow_matching_checkpoints_and_per_episode_policies_step_in_lockstep(small_policy, tmp_path):
+    """Token heads (their per-episode decode counters) and policies that fail to load run a
+    block one episode at a time, as with one env per worker."""
+    _, ckpt = small_policy
+    try:
+        assert harness._steps_in_lockstep("expert") and harness._steps_in_lockstep("random") and harness._steps_in_lockstep(f"byovla:{ckpt}")
+        assert harness._steps_in_lockstep(str(ckpt))
+        runner = harness.make_policy(str(ckpt), None)
+        runner.policy.last_query_counters = {}  # what a token head (pi0-FAST, OpenVLA-style) carries
+        assert not harness._steps_in_lockstep(str(ckpt))
+        assert not harness._steps_in_lockstep(str(tmp_path / "no_such_checkpoint"))
+    finally:
+        harness._CACHE.pop(("policy", str(ckpt)), None)

@@ -110,13 +110,14 @@ def test_dataset_env_settings_and_a_warned_override(checkpoints, tmp_path):
     from robustvla.eval.sweep import policy_env
 
     big = save_tiny("act", tmp_path / "act96", res=96)
-    sweep_env = EnvSettings(resolution=64, lite=True, fast_visuals=True, n_action_steps=5)
+    sweep_env = EnvSettings(resolution=64, lite=True, fast_visuals=True, n_action_steps=5, envs_per_worker=4)
     env = policy_env(f"lerobot:{big}", sweep_env)
     assert (env.resolution, env.lite, env.fast_visuals, env.n_action_steps) == (96, False, False, 4)
+    assert env.envs_per_worker == 1  # its own action queues: never stepped in lockstep, so the batch-1 key
     assert policy_env("expert", sweep_env) == sweep_env
     with pytest.warns(UserWarning, match="out of distribution"):
         kept = policy_env(f"lerobot:{big}", sweep_env, "sweep")
-    assert (kept.resolution, kept.lite, kept.fast_visuals) == (64, True, True)
+    assert (kept.resolution, kept.lite, kept.fast_visuals, kept.envs_per_worker) == (64, True, True, 1)
     runner = __import__("robustvla.policies", fromlist=["load_policy"]).load_policy(f"lerobot:{big}")
     assert runner.select_chunk(fake_obs(64)).shape == (4, 7)  # 64 px frames resized to the 96 px it expects
     with pytest.raises(ValueError, match="valid: dataset, sweep"):

@@ -83,7 +83,8 @@ def test_flags_defaults_and_help_come_from_the_configs():
 def test_profile_sets_every_default_it_covers(name):
     prof = get_profile(name)
     ev = parse_command("eval", ["--profile", name])
-    assert ev.env == EnvSettings(resolution=prof.resolution, lite=prof.lite_render, fast_visuals=prof.fast_visuals, n_action_steps=prof.n_action_steps, max_steps=prof.eval_max_steps)
+    assert ev.env == EnvSettings(resolution=prof.resolution, lite=prof.lite_render, fast_visuals=prof.fast_visuals, n_action_steps=prof.n_action_steps, max_steps=prof.eval_max_steps,
+                                 envs_per_worker=prof.envs_per_worker)
     assert (ev.tasks, ev.episodes, ev.workers, ev.profile) == (list(prof.tasks), prof.episodes_per_cell, prof.workers, name)
     tr = parse_command("train", ["--profile", name, "--dataset", "d"])
     assert (tr.size, tr.steps, tr.batch_size, tr.chunk_size, tr.n_action_steps, tr.profile) == (prof.policy_size, prof.train_steps, prof.batch_size, prof.chunk_size, prof.n_action_steps, name)

@@ -210,9 +210,26 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
 def run_job(cell_params: dict, indices: tuple[int, ...], record_paths: tuple[str | None, ...]) -> list[dict]:
     """The episodes ``indices`` of a cell: one at a time (``run_episode``), or in lockstep when
     the cell's ``env.envs_per_worker`` is above 1 (``run_episode_block``)."""
-    if cell_params["env"].get("envs_per_worker", 1) == 1:
+    if cell_params["env"].get("envs_per_worker", 1) == 1 or not _steps_in_lockstep(cell_params["policy"]):
         return [run_episode(cell_params, i, r) for i, r in zip(indices, record_paths, strict=True)]
     return run_episode_block(cell_params, indices, record_paths)
+
+
+def _steps_in_lockstep(spec: str) -> bool:
+    """Whether a block of ``spec``'s episodes runs in lockstep: the expert, the random policy,
+    BYOVLA and flow-matching pi0 checkpoints do. Token heads (pi0-FAST, OpenVLA-style: their
+    per-episode decode counters) and ``lerobot:`` policies (their own action queues) run their
+    block one episode at a time, as with one env per worker; so does a policy that fails to load
+    (its episodes record the error)."""
+    if spec in ("expert", "random") or spec.startswith(BYOVLA_PREFIX):
+        return True
+    from robustvla.policies.loading import PolicyRunner  # heavy: torch and lerobot
+
+    try:
+        runner = make_policy(spec, None)
+    except Exception:  # noqa: BLE001  run_episode records the load error per episode
+        return False
+    return type(runner) is PolicyRunner and not hasattr(runner.policy, "last_query_counters")
 
 
 def _episode_blocks(indices: list[int], size: int) -> list[tuple[int, ...]]:

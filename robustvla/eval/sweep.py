@@ -84,9 +84,10 @@ class SweepConfig:
 
 
 def profile_env(profile) -> dict:
-    """The env settings a profile evaluates with (resolution, visuals, action steps, episode limit)."""
+    """The env settings a profile evaluates with (resolution, visuals, action steps, episode limit,
+    episodes stepped in lockstep per worker)."""
     prof = get_profile(profile)
-    return {**prof.env_kwargs(), "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps}
+    return {**prof.env_kwargs(), "n_action_steps": prof.n_action_steps, "max_steps": prof.eval_max_steps, "envs_per_worker": prof.envs_per_worker}
 
 
 def profile_sweep_defaults(profile) -> dict:

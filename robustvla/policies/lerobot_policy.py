@@ -117,7 +117,8 @@ def lerobot_env_settings(spec: str, env, mode: str = "dataset"):
     """The :class:`~robustvla.eval.specs.EnvSettings` a ``lerobot:`` policy is evaluated with:
     ``env`` with full visuals, full rendering and the policy's image resolution (``mode="dataset"``),
     or ``env`` as given (``mode="sweep"``, warned when it differs: out of distribution), and the
-    policy's own execution steps (its ``n_action_steps``, or 1 for a per-step policy)."""
+    policy's own execution steps (its ``n_action_steps``, or 1 for a per-step policy), one env per
+    worker (a lerobot policy keeps its own action queues: it is never stepped in lockstep)."""
     if mode not in ENV_MODES:
         raise ValueError(f"unknown lerobot env mode {mode!r}; valid: {', '.join(ENV_MODES)}")
     cfg = read_lerobot_config(resolve_lerobot_checkpoint(spec))
@@ -125,12 +126,12 @@ def lerobot_env_settings(spec: str, env, mode: str = "dataset"):
     steps = int(cfg.n_action_steps) if predicts_chunks(cfg) else 1
     dataset = {"resolution": resolution, "lite": False, "fast_visuals": False}
     if mode == "dataset":
-        return dataclasses.replace(env, n_action_steps=steps, **dataset)
+        return dataclasses.replace(env, n_action_steps=steps, envs_per_worker=1, **dataset)
     differ = {k: getattr(env, k) for k, v in dataset.items() if getattr(env, k) != v}
     if differ:
         warnings.warn(f"{spec}: evaluating with {differ} instead of its dataset's {dataset}: out of distribution for this policy"
                       + (f" (images resized to {resolution} px)" if "resolution" in differ else ""), stacklevel=2)
-    return dataclasses.replace(env, n_action_steps=steps)
+    return dataclasses.replace(env, n_action_steps=steps, envs_per_worker=1)
 
 
 class LerobotPolicyRunner:
