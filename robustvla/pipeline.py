@@ -2,7 +2,9 @@
 
 Each step is looked up by its parameters and computed only when missing (a finished dataset
 folder with its manifest, a finished MLflow training run), so ``robustvla reproduce`` resumes
-where it stopped and re-running a notebook reuses what exists.
+where it stopped and re-running a notebook reuses what exists. Training runs committed as
+bundles under ``reports/<profile>/runs/`` (:mod:`robustvla.track.bundles`) are imported into the
+local MLflow store first, so a fresh machine trains only what no bundle holds.
 """
 
 from __future__ import annotations
@@ -10,7 +12,9 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from robustvla.profiles import Profile, get_profile
+from robustvla.profiles import PROJECT_ROOT, Profile, get_profile
+
+_IMPORTED: set[tuple[str, str]] = set()  # (profile, tracking uri) whose committed bundles this process imported
 
 
 def demo_config(profile: str | Profile):
@@ -53,11 +57,32 @@ def train_args(profile: str | Profile, dataset: str | Path, method: str = "basel
     return dataclasses.replace(args, **changes)
 
 
+def committed_runs(profile: str | Profile) -> Path:
+    """Where a profile's training runs are committed as bundles: ``reports/<profile>/runs``."""
+    return PROJECT_ROOT / "reports" / get_profile(profile).name / "runs"
+
+
+def import_committed_runs(profile: str | Profile) -> list:
+    """Import the profile's committed run bundles into the local MLflow store (once per process
+    and store; a bundle already there is skipped): (folder, run id, imported) per bundle."""
+    from robustvla.track.bundles import import_bundles  # heavy: mlflow
+    from robustvla.track.mlflow_runs import tracking_uri  # heavy: mlflow
+
+    prof = get_profile(profile)
+    key = (prof.name, tracking_uri())
+    if key in _IMPORTED:
+        return []
+    done = import_bundles(committed_runs(prof))
+    _IMPORTED.add(key)
+    return done
+
+
 def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     """``mlflow:<run_id>`` of the profile's trained pi0 baseline (trained when missing)."""
     from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
+    import_committed_runs(prof)
     result = train(train_args(prof, demos(prof)), progress=progress)
     return f"mlflow:{result.run_id}"
 

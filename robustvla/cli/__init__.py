@@ -25,6 +25,7 @@ COMMANDS = {
     "sweep": ("robustvla.cli.commands", "run a grid of evaluation cells from a YAML/TOML file"),
     "results": ("robustvla.cli.commands", "print the tidy table of evaluation results"),
     "reproduce": ("robustvla.cli.commands", "run every notebook at a profile (the main job); --plan, --from-committed"),
+    "runs": ("robustvla.cli.runs", "export finished training runs as bundles to commit, or import bundles into the local MLflow store"),
     "view": ("robustvla.cli.commands", "open a Rerun recording (a .rrd file or an MLflow run id); --replay re-simulates an evaluated episode into one"),
 }
 

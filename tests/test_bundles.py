@@ -1,0 +1,75 @@
+"""Run bundles: a finished training run exported as files and imported on a machine without it
+is found by the trainer (no retraining), and so is a fine-tune of it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import mlflow
+import pytest
+import torch
+
+from robustvla.policies.fake_data import make_fake_dataset
+from robustvla.robust.trainer import TrainArgs, train
+from robustvla.track.bundles import BundleError, export_run, import_bundle, import_bundles, read_bundle
+
+torch.set_num_threads(1)
+
+
+def _use_store(db, monkeypatch) -> None:
+    uri = f"sqlite:///{db}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    mlflow.set_tracking_uri(uri)
+
+
+def _args(data, **kw) -> TrainArgs:
+    return TrainArgs(**{**dict(dataset=str(data), size="tiny", steps=4, batch_size=8, checkpoint_every=2, log_every=1, warmup_steps=1, profile="smoke"), **kw})
+
+
+def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_their_key(tmp_path, monkeypatch):
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=3, length=20, resolution=64)
+    _use_store(tmp_path / "here.db", monkeypatch)
+    mlflow.search_experiments()  # creates the store's tables
+    shutil.copy(tmp_path / "here.db", tmp_path / "elsewhere.db")  # an empty store: the fresh machine
+    base = train(_args(data), progress=False, out_dir=tmp_path / "base")
+    tune = train(_args(data, steps=2, method="robustvla", init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
+    bundles = tmp_path / "bundles"
+    b_base, b_tune = export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+    assert export_run(base.run_id, bundles) == b_base  # exporting again leaves it as it is
+    meta = read_bundle(b_base)
+    assert meta["run_id"] == base.run_id and "model.safetensors" in meta["files"] and (b_base / "metrics.csv").read_text().count("train/loss") == 4
+
+    # the fresh machine: the data regenerated elsewhere, the store empty, the bundles imported
+    _use_store(tmp_path / "elsewhere.db", monkeypatch)
+    moved = tmp_path / "fake_elsewhere"
+    shutil.copytree(data, moved)
+    ids = {folder.name: (run_id, imported) for folder, run_id, imported in import_bundles(bundles)}
+    (here_base, imported), (here_tune, _) = ids[b_base.name], ids[b_tune.name]
+    assert imported and here_base != base.run_id
+    assert [i for _, _, i in import_bundles(bundles)] == [False, False]  # never twice
+    found = train(_args(moved), progress=False, out_dir=tmp_path / "b2")
+    assert found.reused and found.run_id == here_base
+    # a fine-tune of the imported baseline has the key it had where it was trained
+    found_tune = train(_args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), progress=False, out_dir=tmp_path / "t2")
+    assert found_tune.reused and found_tune.run_id == here_tune
+    got = mlflow.MlflowClient().get_metric_history(here_base, "train/loss")
+    assert [m.value for m in sorted(got, key=lambda m: m.step)] == pytest.approx(base.losses)
+
+
+def test_a_damaged_or_foreign_bundle_is_named_and_not_imported(tmp_path, monkeypatch):
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=2, length=16, resolution=64)
+    _use_store(tmp_path / "mlflow.db", monkeypatch)
+    run = train(_args(data, steps=2), progress=False, out_dir=tmp_path / "run")
+    folder = export_run(run.run_id, tmp_path / "bundles")
+    weights = folder / "pretrained_model" / "model.safetensors"
+    weights.write_bytes(weights.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(BundleError, match=r"changed since export: \['model.safetensors'\]"):
+        import_bundle(folder)
+    (tmp_path / "foreign").mkdir()
+    (tmp_path / "foreign" / "run.json").write_text(json.dumps({"name": "x"}))
+    with pytest.raises(BundleError, match="run.json lacks"):
+        import_bundle(tmp_path / "foreign")
+    assert import_bundles(tmp_path / "no_such_folder") == []
