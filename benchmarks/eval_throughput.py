@@ -9,6 +9,15 @@ pool per cell against one pool for the whole sweep (what ``run_sweep`` does), wh
 build each env and load the policy once. Run from the repo root:
 
     .venv/bin/python benchmarks/eval_throughput.py [--episodes 4] [--steps 300]
+
+``--paths`` instead measures evaluation episodes per core-hour on Table 1's cell mix (clean and
+the 17 perturbations at their paper defaults, one task, ``--cell-episodes`` each), side by side
+through one pool of 2 workers: the path before the throughput work (robosuite's control loop, one
+env per worker) against the cpu profile's (the lean loop, ``envs_per_worker`` episodes in
+lockstep, one batched query). Both keep MSAA on, the default. Episodes have the same seeds and
+init states on both paths; they run to ``--steps`` (the policy is untrained)::
+
+    .venv/bin/python benchmarks/eval_throughput.py --paths [--cell-episodes 4] [--steps 150]
 """
 
 from __future__ import annotations
@@ -53,7 +62,11 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--cells", type=int, default=4, help="cells in the pool comparison (0: skip it)")
     ap.add_argument("--cell-episodes", type=int, default=2)
+    ap.add_argument("--paths", action="store_true", help="compare the previous and the new evaluation path on Table 1's cell mix (only)")
     args = ap.parse_args()
+    if args.paths:
+        compare_paths(args)
+        return
 
     from robustvla.eval.harness import run_cell, run_cells
     from robustvla.eval.specs import Cell, EnvSettings
@@ -98,6 +111,42 @@ def main() -> None:
         n = args.cells * args.cell_episodes
         print(f"sweep of {args.cells} cells x {args.cell_episodes} episodes, 2 workers: a pool per cell {per_cell:.1f} s, "
               f"one pool {one_pool:.1f} s ({n} episodes each); one pool is {per_cell / one_pool:.2f}x faster")
+
+
+def compare_paths(args) -> None:
+    """Table 1's cell mix through the previous and the new path, episodes per core-hour."""
+    import dataclasses
+
+    from robustvla.eval.harness import load_episodes, run_cells
+    from robustvla.eval.specs import Cell, EnvSettings
+    from robustvla.eval.sweep import profile_env
+    from robustvla.perturbations import names
+    from robustvla.policies import policy_version
+
+    tmp = Path(tempfile.mkdtemp(prefix="rvla-evalpaths-"))
+    ckpt = make_checkpoint(tmp / "ckpt", args.size, args.resolution)
+    new = EnvSettings(**{**profile_env("cpu"), "resolution": args.resolution, "max_steps": args.steps})
+    paths = {"previous (robosuite loop, 1 env/worker)": dataclasses.replace(new, physics="robosuite", envs_per_worker=1), f"new (lean loop, {new.envs_per_worker} envs/worker in lockstep)": new}
+    rows = ["clean", *names()]
+    workers = 2
+    print(f"{args.suite} task {args.task}: Table 1's {len(rows)} rows x {args.cell_episodes} episodes, {args.steps}-step episodes, {args.size} pi0 (untrained), "
+          f"{args.resolution} px, lite + fast visuals, MSAA on, {workers} workers (one pool per path); {platform.machine()}, {__import__('os').cpu_count()} CPUs")
+    results = {}
+    for label, env in paths.items():
+        cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, p, episodes=args.cell_episodes, base_seed=0, env=env) for p in rows]
+        t0 = time.perf_counter()
+        run_cells(cells, tmp / label.split()[0], workers=workers, log_mlflow=False, progress=False)
+        wall = time.perf_counter() - t0
+        eps = [e for c in cells for e in load_episodes(c, tmp / label.split()[0])]
+        errors = [e for e in eps if e["outcome"] == "error"]
+        steps = sum(e["length"] for e in eps)
+        results[label] = (wall, eps)
+        print(f"{label:>45}: {len(eps)} episodes ({len(errors)} errors), {steps} env steps in {wall:.1f} s wall -> "
+              f"{3600 * len(eps) / (wall * workers):.1f} episodes per core-hour, {steps / wall:.1f} env steps/s")
+    (w_old, e_old), (w_new, e_new) = results.values()
+    same = sum((a["seed"], a["init_state"], a["length"]) == (b["seed"], b["init_state"], b["length"]) for a, b in zip(e_old, e_new, strict=True))
+    print(f"episodes per core-hour, new / previous: {(len(e_new) / w_new) / (len(e_old) / w_old):.2f}x; "
+          f"{same}/{len(e_old)} episodes with the same seed, init state and length on both paths")
 
 
 if __name__ == "__main__":
