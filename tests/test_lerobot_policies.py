@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shutil
 import warnings
@@ -15,7 +14,6 @@ import torch
 from robustvla.policies.loading import CheckpointError
 
 RES = 64
-needs_diffusers = pytest.mark.skipif(importlib.util.find_spec("diffusers") is None, reason="lerobot's Diffusion policy needs diffusers (lerobot[diffusion]), not in the environment")
 
 
 def libero_features(res: int = RES, state: int = 8, action: int = 7, cameras=("image", "image2")):
@@ -59,7 +57,7 @@ def save_tiny(kind: str, folder, res: int = RES, **features):
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
     root = tmp_path_factory.mktemp("lerobot_ckpts")
-    kinds = ["act", "act_ensemble"] + (["diffusion"] if importlib.util.find_spec("diffusers") else [])
+    kinds = ["act", "act_ensemble", "diffusion"]  # diffusion: lerobot's Diffusion policy, diffusers pinned in environment.txt
     return {k: save_tiny(k, root / k) for k in kinds}
 
 
@@ -94,7 +92,6 @@ def test_per_step_policy_uses_select_action_and_its_own_queues(checkpoints):
     np.testing.assert_allclose(runner.select_chunk(fake_obs()), first, atol=1e-6)
 
 
-@needs_diffusers
 def test_diffusion_is_a_per_step_policy_with_an_observation_history(checkpoints):
     from robustvla.policies import load_policy
 
@@ -169,7 +166,7 @@ def test_mismatched_features_are_named_before_any_episode(tmp_path, features, na
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", ["act", "act_ensemble", pytest.param("diffusion", marks=needs_diffusers)])
+@pytest.mark.parametrize("kind", ["act", "act_ensemble", "diffusion"])
 def test_robustvla_eval_runs_a_lerobot_policy_clean_and_under_each_modality(checkpoints, tmp_path, mlflow_store, kind, capsys):
     from robustvla.cli import main
     from robustvla.eval.sweep import results_table
