@@ -266,6 +266,19 @@ def test_expert_succeeds_on_seed_0(task):
         e.close()
 
 
+def test_the_harness_evaluates_the_fr5_expert_as_policy_expert():
+    """``robustvla eval --policies expert --suite fr5``: the twin's own expert, not LIBERO's."""
+    from robustvla.eval import harness
+    from robustvla.eval.specs import Cell, EnvSettings
+
+    cell = Cell("expert", harness.policy_version("expert"), "fr5", 1, "clean", episodes=1, env=EnvSettings(resolution=32, n_action_steps=5))
+    try:
+        record = harness.run_episode(cell.to_params(), 0)
+    finally:
+        harness._close_cached_envs()
+    assert record["outcome"] == "success", record.get("error")
+
+
 def test_demos_of_the_fr5_suite_round_trip_with_their_colours(tmp_path):
     cfg = DemoConfig(suite="fr5", tasks=(1,), episodes=1, resolution=32)
     path = generate_demos(cfg, root=tmp_path, progress=False)

@@ -119,8 +119,13 @@ def make_policy(spec: str, env, chunk_size: int = 10):
         return byovla.BYOVLA(make_policy(inner, env, chunk_size), env, blind=inner in ("expert", "random"))
     if spec == "expert":
         from robustvla import experts  # heavy: mujoco
+        from robustvla.envs import FR5Env  # heavy: mujoco
 
         base = env.unwrapped
+        if isinstance(base, FR5Env):  # the twin's own scripted expert
+            from robustvla.experts import fr5 as fr5_experts  # heavy: mujoco
+
+            return experts.ExpertPolicy(base, fr5_experts.make_expert(base))
         return experts.ExpertPolicy(base, experts.make_expert(base))
     if spec == "random":
         policy = RandomPolicy(env.action_space, chunk_size=chunk_size, seed=0, scale=0.5)
