@@ -17,7 +17,7 @@ import mlflow
 
 from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
-from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, results_dir, summarize
+from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, policy_version, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
@@ -77,9 +77,16 @@ def _steps_done(run) -> int:
     return max((m.step for m in hist), default=0)
 
 
+PLACES = ("train.dataset", "train.init_from")  # where the data and the start live: logged, not keyed (a run imported from a bundle has the originals)
+
+
 def _train_item(label: str, args, runs: list) -> tuple[Item, str | None]:
-    """The run whose training arguments are ``args`` (finished, else the newest unfinished)."""
-    wanted = flatten_params({"train": args.identity()})
+    """The run whose training arguments are ``args`` (finished, else the newest unfinished). As
+    the trainer keys runs, the places are not compared (PLACES); a fine-tune's start is compared
+    by its content hash (``init.version``) instead of its run id."""
+    wanted = {k: v for k, v in flatten_params({"train": args.identity()}).items() if k not in PLACES}
+    if args.init_from:
+        wanted["init.version"] = policy_version(args.init_from)
     matching = [r for r in runs if all(r.data.params.get(k) == v for k, v in wanted.items())]
     rate = TRAIN_STEPS_PER_S if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
@@ -143,6 +150,7 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
+    pipeline.import_committed_runs(prof)  # the committed bundles, as the pipeline would before training
     demos, dataset = _demos_item(prof)
     runs = _train_runs(prof)
     base_item, base = _train_item("baseline", pipeline.train_args(prof, dataset), runs)

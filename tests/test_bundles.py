@@ -54,6 +54,13 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
     # a fine-tune of the imported baseline has the key it had where it was trained
     found_tune = train(_args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), progress=False, out_dir=tmp_path / "t2")
     assert found_tune.reused and found_tune.run_id == here_tune
+    # and `reproduce --plan` counts both as finished (places ignored, the start matched by content)
+    from robustvla.profiles import get_profile
+    from robustvla.reproduce_plan import _train_item, _train_runs
+
+    runs = _train_runs(get_profile("smoke"))
+    assert _train_item("base", _args(moved), runs)[1] == f"mlflow:{here_base}"
+    assert _train_item("tune", _args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), runs)[1] == f"mlflow:{here_tune}"
     got = mlflow.MlflowClient().get_metric_history(here_base, "train/loss")
     assert [m.value for m in sorted(got, key=lambda m: m.step)] == pytest.approx(base.losses)
 
