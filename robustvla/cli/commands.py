@@ -55,6 +55,7 @@ class ResultsCommand:
     profile: str = DEFAULT_PROFILE  # whose results folder
     results_dir: Path | None = None  # results folder (default $ROBUSTVLA_RESULTS/<profile>)
     csv: Path | None = None  # also write the table to this CSV file
+    archive: bool = False  # also add every finished episode to the committed archive (reports/<profile>/episodes), so other machines restore them instead of running them
 
 
 @dataclass
@@ -138,7 +139,13 @@ def run_results(cmd: ResultsCommand) -> int:
     from robustvla.eval.harness import results_dir  # see run_and_print
     from robustvla.eval.sweep import results_table  # see run_and_print
 
-    df = results_table(cmd.results_dir or results_dir(cmd.profile))
+    root = cmd.results_dir or results_dir(cmd.profile)
+    if cmd.archive:
+        from robustvla.eval.archive import archive_dir, archive_results  # see run_and_print
+
+        added = archive_results(root, archive_dir(cmd.profile))
+        print(f"archived {sum(added.values())} new episodes of {len(added)} cells in {archive_dir(cmd.profile)}")
+    df = results_table(root)
     if df.empty:
         print("no results yet")
         return 0

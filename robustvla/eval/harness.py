@@ -47,6 +47,7 @@ from typing import Callable, Iterable
 import numpy as np
 from tqdm.auto import tqdm
 
+from robustvla.eval.archive import archive_dir, restore_cell
 from robustvla.eval.rollout import RandomPolicy, _reset_policy, check_chunk, rollout
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.eval.stats import wilson_interval
@@ -510,20 +511,26 @@ def run_cells(
     log_mlflow: bool = True,
     progress: bool = True,
     threads_per_worker: int = 1,
+    archive: str | Path | bool = True,
 ) -> list[dict]:
     """Run the missing episodes of ``cells`` through one pool of workers.
 
     Episodes are queued in cell order (so a sweep stopped part-way leaves whole cells, in
     order), each is written as it finishes, and a cell is logged to MLflow as soon as its last
-    episode is in. Returns one summary per cell, in the order given."""
+    episode is in. Episodes committed in the episode archive (``archive``: True for the
+    profile's, ``reports/<profile>/episodes``; a folder; False for none) are restored first and
+    not run again (:mod:`robustvla.eval.archive`). Returns one summary per cell, in the order given."""
     if executor not in EXECUTORS:
         raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     root = Path(root)
+    archived = archive_dir(profile) if archive is True else (Path(archive) if archive else None)
     by_key = {cell.key: cell for cell in cells}  # a cell given twice runs once
     jobs, job_cells, remaining = [], [], {}
     for cell in by_key.values():
         folder = cell_dir(cell, root)
         _write_json_atomic(folder / "cell.json", cell.to_params())
+        if archived is not None:
+            restore_cell(cell, root, archived)
         found, corrupt = scan_episodes(cell, root)
         for tmp in (folder / "episodes").glob(".*.tmp"):  # left by a write that was killed: never read
             tmp.unlink(missing_ok=True)
