@@ -61,6 +61,7 @@ class Profile:
     table1_minor_episodes: int = 5  # per (task, row) for DR, w/o in and BYOVLA
     table1_seed_episodes: int = 5  # per (task, row) for the second training seed of pi0 and RobustVLA
     table1_seeds: tuple[int, ...] = (0, 1)  # training seeds of pi0 and RobustVLA (the other columns: the first)
+    mixed_episodes: int = 50  # paired episodes per task of the mixed-perturbation comparison (Fig. 4c: >= 200 per policy over the tasks)
     table1_column_labels: tuple[str, ...] | None = None  # the Table 1 notebook's default columns (None: all of table1_columns())
     extra: dict = field(default_factory=dict)
 
@@ -118,6 +119,7 @@ PROFILES: dict[str, Profile] = {
         table1_episodes=1,
         table1_minor_episodes=1,
         table1_seed_episodes=1,
+        mixed_episodes=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

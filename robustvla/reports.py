@@ -8,7 +8,9 @@ Committed data, per notebook:
   ``fig12_training_dynamics.png``;
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
-  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``.
+  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
+- ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
+  made) -> ``mixed.md`` and ``fig4c_mixed.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -16,12 +18,14 @@ data: a rebuild skips them and says so.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pandas as pd
 
+from robustvla.eval.mixed import MIXED_COLUMNS, PAPER_GAIN, mixed_markdown, mixed_statistics
 from robustvla.eval.table1 import Table1Run, write_table1_report
-from robustvla.plots import noise_sweep_figure
+from robustvla.plots import mixed_figure, noise_sweep_figure
 from robustvla.plots.training import training_dynamics_figure
 from robustvla.profiles import Profile, get_profile
 
@@ -75,7 +79,32 @@ def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:
     return [report, report.with_suffix(".png")]
 
 
-REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1}
+MIXED_CSV, MIXED_RUN = "mixed_episodes.csv", "mixed_run.json"
+
+
+def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Fig. 4c (``fig4c_mixed.png``) and ``mixed.md`` from one row per episode, which is saved
+    beside them (``mixed_episodes.csv``) with ``made`` (command, machine) in ``mixed_run.json``."""
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    episodes.to_csv(out_dir / MIXED_CSV, index=False)
+    (out_dir / MIXED_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
+    control = made.get("control", MIXED_COLUMNS[0])
+    stats = mixed_statistics(episodes, control)
+    md = out_dir / "mixed.md"
+    md.write_text(mixed_markdown(stats, prof, made.get("command", "?"), made.get("machine", "?"), control))
+    fig = out_dir / "fig4c_mixed.png"
+    mixed_figure(stats, control, paper_gain=PAPER_GAIN, title=f"Mixed perturbations: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_mixed(out_dir: Path, prof: Profile) -> list[Path]:
+    if not (out_dir / MIXED_CSV).exists() or not (out_dir / MIXED_RUN).exists():
+        return []
+    return write_mixed_report(pd.read_csv(out_dir / MIXED_CSV), out_dir, prof, json.loads((out_dir / MIXED_RUN).read_text()))
+
+
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "08_mixed": _rebuild_mixed}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

@@ -19,6 +19,7 @@ from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
 from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, policy_version, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
+from robustvla.eval.mixed import mixed_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
 from robustvla.track import experiment_name, setup_mlflow
@@ -147,6 +148,23 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
     return items
 
 
+def _mixed_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Fig. 4c's policies (Table 1's control and RobustVLA at the first seed, BYOVLA around the
+    control: the same fine-tunes as Table 1's, so shared with it) and its mixed cells."""
+    items, specs = [], []
+    for label, method in (("pi0", "baseline"), ("RobustVLA", "robustvla")):
+        rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+        if base:
+            item, spec = _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=prof.table1_seeds[0]), runs)
+        else:
+            item, spec = Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
+        items.append(item)
+        specs.append(spec)
+    policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]
+    items.append(_cells_item("mixed-perturbation cells", _sweep(lambda p: mixed_config(prof, p), policies)))
+    return items
+
+
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
@@ -161,6 +179,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
         "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
+    plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
 

@@ -87,8 +87,22 @@ def _check_table1(out, prof):
     assert (out / "table1.md").read_text() == report
 
 
+def _check_mixed(out, prof):
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "mixed_episodes.csv")
+    assert set(eps.policy) == {"pi0", "RobustVLA", "BYOVLA"} and len(eps) == 3 * len(prof.tasks) * prof.mixed_episodes
+    assert eps.perturbations.str.match(r"^(observation|instruction|environment)/[a-z_]+\+action/[a-z_]+$").all(), eps.perturbations.tolist()  # one input-side and one action perturbation
+    assert (eps.groupby(["task", "index"]).perturbations.nunique() == 1).all()  # the same pair for every policy: paired
+    report = (out / "mixed.md").read_text()
+    assert "| RobustVLA |" in report and "| BYOVLA |" in report and "paired t-test" in report and "a thin result" in report
+    assert (out / "fig4c_mixed.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["08_mixed"], reports_dir=out.parent, log=lambda _: None)  # what reproduce --from-committed does
+    assert (out / "mixed.md").read_text() == report
+
+
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
-          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1}
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "08_mixed": _check_mixed}
 
 
 def test_every_notebook_has_its_output_check():
