@@ -10,7 +10,9 @@ Committed data, per notebook:
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
   (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
-  made) -> ``mixed.md`` and ``fig4c_mixed.png``.
+  made) -> ``mixed.md`` and ``fig4c_mixed.png``;
+- ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
+  ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -104,7 +106,36 @@ def _rebuild_mixed(out_dir: Path, prof: Profile) -> list[Path]:
     return write_mixed_report(pd.read_csv(out_dir / MIXED_CSV), out_dir, prof, json.loads((out_dir / MIXED_RUN).read_text()))
 
 
-REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "08_mixed": _rebuild_mixed}
+VERSUS_CSV, VERSUS_RUN = "pi0_vs_byovla_episodes.csv", "pi0_vs_byovla_run.json"
+
+
+def write_versus_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict, a: str = "pi0", b: str = "BYOVLA") -> list[Path]:
+    """Fig. 3b (``fig3b_pi0_vs_byovla.png``) and ``pi0_vs_byovla.md`` from Table 1's episode rows
+    of columns ``a`` and ``b``, saved beside them with ``made`` (command, machine, episodes)."""
+    from robustvla.eval.table1 import paired_table_from_episodes
+    from robustvla.eval.versus import versus_markdown
+    from robustvla.plots.versus import versus_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    episodes.to_csv(out_dir / VERSUS_CSV, index=False)
+    (out_dir / VERSUS_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
+    table = paired_table_from_episodes(episodes.assign(success=episodes.outcome == "success"), a, b)
+    md = out_dir / "pi0_vs_byovla.md"
+    md.write_text(versus_markdown(table, a, b, prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("episodes", {})))
+    fig = out_dir / "fig3b_pi0_vs_byovla.png"
+    versus_figure(table, a, b, title=f"{a} vs {b}: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_versus(out_dir: Path, prof: Profile) -> list[Path]:
+    if not (out_dir / VERSUS_CSV).exists() or not (out_dir / VERSUS_RUN).exists():
+        return []
+    return write_versus_report(pd.read_csv(out_dir / VERSUS_CSV), out_dir, prof, json.loads((out_dir / VERSUS_RUN).read_text()))
+
+
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "08_mixed": _rebuild_mixed,
+              "12_pi0_vs_byovla": _rebuild_versus}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

@@ -101,8 +101,23 @@ def _check_mixed(out, prof):
     assert (out / "mixed.md").read_text() == report
 
 
+def _check_pi0_vs_byovla(out, prof):
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "pi0_vs_byovla_episodes.csv")
+    assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == 18 * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
+    report = (out / "pi0_vs_byovla.md").read_text()
+    rows = _table_rows(report.split("## Per modality")[0])
+    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |")
+    assert "The paper finds that BYOVLA helps on visual perturbations only" in report
+    assert (out / "fig3b_pi0_vs_byovla.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["12_pi0_vs_byovla"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "pi0_vs_byovla.md").read_text() == report
+
+
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
-          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "08_mixed": _check_mixed}
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "08_mixed": _check_mixed,
+          "12_pi0_vs_byovla": _check_pi0_vs_byovla}
 
 
 def test_every_notebook_has_its_output_check():
