@@ -12,8 +12,11 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -56,7 +59,8 @@ def main() -> None:
     web, grpc, debug = free_port(), free_port(), free_port()
     rerun = Path(sys.executable).with_name("rerun")
     server = subprocess.Popen([str(rerun), "--serve-web", "--web-viewer-port", str(web), "--port", str(grpc), str(args.rrd.resolve())],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={"RERUN_ANALYTICS": "0", "PATH": "/usr/bin:/bin"})
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={"RERUN_ANALYTICS": "0", "PATH": "/usr/bin:/bin"},
+                              start_new_session=True)  # its own process group: the rerun wrapper starts the viewer binary as a child
     profile = tempfile.mkdtemp(prefix="rvla-chromium-")
     browser = None
     try:
@@ -64,7 +68,7 @@ def main() -> None:
         viewer = f"http://127.0.0.1:{web}/?url=" + urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
         browser = subprocess.Popen([chromium, "--headless=new", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                                     "--hide-scrollbars", f"--window-size={width},{height}", f"--remote-debugging-port={debug}", f"--user-data-dir={profile}", viewer],
-                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         pages = [p for p in json.loads(wait_http(f"http://127.0.0.1:{debug}/json")) if p.get("type") == "page"]
         ws = websocket.create_connection(pages[0]["webSocketDebuggerUrl"], timeout=120)
         time.sleep(args.wait)
@@ -78,7 +82,9 @@ def main() -> None:
     finally:
         for proc in (browser, server):
             if proc is not None:
-                proc.terminate()
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGTERM)  # the whole group, children included
+                proc.wait(timeout=30)
         shutil.rmtree(profile, ignore_errors=True)
 
 
