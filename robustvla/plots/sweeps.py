@@ -4,16 +4,31 @@ from __future__ import annotations
 
 import pandas as pd
 
+from robustvla.eval.stats import wilson_interval
 from robustvla.perturbations import MODALITIES
+
+
+def pooled_curve(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per ``level``: the successes and finished episodes of every task pooled, their rate and
+    its Wilson 95% interval (one binomial per level, so the band narrows with the tasks pooled;
+    averaging per-task bounds would give a band as wide as one task's).
+
+    >>> pooled_curve(pd.DataFrame({"level": [0.5, 0.5], "successes": [3, 5], "episodes_done": [5, 5]})).round(3).to_dict("records")
+    [{'level': 0.5, 'successes': 8, 'episodes_done': 10, 'success_rate': 0.8, 'ci_low': 0.49, 'ci_high': 0.943}]
+    """
+    curve = rows.groupby("level", as_index=False)[["successes", "episodes_done"]].sum().sort_values("level")
+    curve["success_rate"] = curve["successes"] / curve["episodes_done"].where(curve["episodes_done"] > 0)
+    bounds = [wilson_interval(int(k), int(n)) for k, n in zip(curve["successes"], curve["episodes_done"])]
+    curve["ci_low"], curve["ci_high"] = [b[0] for b in bounds], [b[1] for b in bounds]
+    return curve.reset_index(drop=True)
 
 
 def noise_sweep_figure(df: pd.DataFrame, policies: list[str] | None = None, title: str | None = None, labels: dict | None = None):
     """One panel per modality; one line per (policy, perturbation) over ``level``.
 
     ``df`` is :func:`robustvla.eval.sweep.results_table` output (columns policy, name,
-    modality, level, success_rate, ci_low, ci_high); rows of several tasks are pooled by
-    averaging the success rate (and the interval bounds) per level. Level-0 / clean rows are
-    shared by every perturbation of a policy."""
+    modality, level, successes, episodes_done); rows of several tasks are pooled per level
+    (:func:`pooled_curve`). Level-0 / clean rows are shared by every perturbation of a policy."""
     import matplotlib.pyplot as plt
     import seaborn as sns
 
@@ -34,7 +49,7 @@ def noise_sweep_figure(df: pd.DataFrame, policies: list[str] | None = None, titl
                 rows = data[(data["policy"] == policy) & (data["name"] == name)]
                 if not clean.empty:
                     rows = pd.concat([clean.assign(level=0.0, name=name), rows])
-                curve = rows.groupby("level", as_index=False)[["success_rate", "ci_low", "ci_high"]].mean().sort_values("level")
+                curve = pooled_curve(rows)
                 if curve.empty:
                     continue
                 x = 100 * curve["level"]
