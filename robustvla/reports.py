@@ -11,6 +11,8 @@ Committed data, per notebook:
   (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
   made) -> ``mixed.md`` and ``fig4c_mixed.png``;
+- ``11_inference_speed``: ``inference_speed.json`` (every timed query and episode) ->
+  ``inference_speed.md`` and ``fig4b_inference_speed.png``;
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
   ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``.
 
@@ -134,8 +136,29 @@ def _rebuild_versus(out_dir: Path, prof: Profile) -> list[Path]:
     return write_versus_report(pd.read_csv(out_dir / VERSUS_CSV), out_dir, prof, json.loads((out_dir / VERSUS_RUN).read_text()))
 
 
+def write_inference_speed_report(report: dict, out_dir: Path, profile: str | Profile) -> list[Path]:
+    """Fig. 4b (``fig4b_inference_speed.png``) and ``inference_speed.md`` from the timing report
+    (:func:`robustvla.eval.inference_speed.measure_inference_speed`), saved beside them as JSON."""
+    from robustvla.eval.inference_speed import to_markdown
+    from robustvla.plots.inference import inference_speed_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    (out_dir / "inference_speed.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
+    md = out_dir / "inference_speed.md"
+    md.write_text(f"Made by `{report.get('command', '?')}` on {report.get('machine', '?')}, one torch thread.\n\n" + to_markdown(report))
+    fig = out_dir / "fig4b_inference_speed.png"
+    inference_speed_figure(report, title=f"Inference time: {prof.suite} task {report['settings']['task']}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
+    path = out_dir / "inference_speed.json"
+    return write_inference_speed_report(json.loads(path.read_text()), out_dir, prof) if path.exists() else []
+
+
 REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "08_mixed": _rebuild_mixed,
-              "12_pi0_vs_byovla": _rebuild_versus}
+              "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

@@ -181,6 +181,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
     plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
     mixed = plans["08_mixed"]
+    plans["11_inference_speed"] = [demos, base_item, mixed[2], mixed[3], Item("timing pi0, RobustVLA and BYOVLA(pi0)", "always run", minutes=10)]
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]

@@ -115,9 +115,18 @@ def _check_pi0_vs_byovla(out, prof):
     assert (out / "pi0_vs_byovla.md").read_text() == report
 
 
+def _check_inference_speed(out, prof):
+    report = json.loads((out / "inference_speed.json").read_text())
+    assert set(report["query_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)"} and report["query_seconds"]["pi0"]["n"] == 3
+    assert set(report["ratio_per_query"]) == {"pi0", "RobustVLA"} and report["byovla_forward_passes_per_query"]["median"] >= 2
+    assert set(report["episodes"]["policy_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)"} and "estimate_with_dropped_parts" not in report
+    assert "lower bound of the published 50.6x" in (out / "inference_speed.md").read_text()
+    assert (out / "fig4b_inference_speed.png").stat().st_size > 1000
+
+
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
           "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "08_mixed": _check_mixed,
-          "12_pi0_vs_byovla": _check_pi0_vs_byovla}
+          "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla}
 
 
 def test_every_notebook_has_its_output_check():
