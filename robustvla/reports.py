@@ -121,7 +121,7 @@ def write_versus_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pr
     prof = get_profile(profile)
     out_dir = Path(out_dir)
     episodes.to_csv(out_dir / VERSUS_CSV, index=False)
-    (out_dir / VERSUS_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
+    (out_dir / VERSUS_RUN).write_text(json.dumps(made, indent=1) + "\n")  # key order kept: the report lists the columns in it
     table = paired_table_from_episodes(episodes.assign(success=episodes.outcome == "success"), a, b)
     md = out_dir / "pi0_vs_byovla.md"
     md.write_text(versus_markdown(table, a, b, prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("episodes", {})))

@@ -92,7 +92,10 @@ def _check_mixed(out, prof):
 
     eps = pd.read_csv(out / "mixed_episodes.csv")
     assert set(eps.policy) == {"pi0", "RobustVLA", "BYOVLA"} and len(eps) == 3 * len(prof.tasks) * prof.mixed_episodes
-    assert eps.perturbations.str.match(r"^(observation|instruction|environment)/[a-z_]+\+action/[a-z_]+$").all(), eps.perturbations.tolist()  # one input-side and one action perturbation
+    from robustvla.perturbations import INPUT_SIDE, OUTPUT_SIDE
+
+    pairs = eps.perturbations.str.split("+")
+    assert all(len(p) == 2 and p[0] in INPUT_SIDE and p[1] in OUTPUT_SIDE for p in pairs), eps.perturbations.tolist()  # one input-side, one output-side
     assert (eps.groupby(["task", "index"]).perturbations.nunique() == 1).all()  # the same pair for every policy: paired
     report = (out / "mixed.md").read_text()
     assert "| RobustVLA |" in report and "| BYOVLA |" in report and "paired t-test" in report and "a thin result" in report

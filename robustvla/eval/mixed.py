@@ -1,7 +1,8 @@
 """Fig. 4c: mixed input + output perturbations (paper section 5.2).
 
-Each episode draws one input-side perturbation (observation, instruction or environment) and one
-output-side one (action) from a generator seeded by the episode's seed
+Each episode draws one input-side perturbation and one output-side one (the paper's split, section
+3.1: the 5 action perturbations and external force are output-side; observation, instruction,
+irrelevant objects and lighting input-side) from a generator seeded by the episode's seed
 (:func:`robustvla.perturbations.sample_mixed`), so episode ``i`` of a task meets the same pair
 under every policy: the comparison is paired. The policies are Table 1's: its control ("pi0",
 seed 0), RobustVLA (seed 0) and BYOVLA around the control, built by
@@ -97,7 +98,7 @@ def mixed_markdown(stats: pd.DataFrame, profile, command: str, machine: str, con
     prof = get_profile(profile)
     lines = [
         "# Mixed input + output perturbations (paper Fig. 4c)", "",
-        f"Profile `{prof.name}`: {prof.suite} tasks {list(prof.tasks)}; each episode draws one input-side and one action perturbation "
+        f"Profile `{prof.name}`: {prof.suite} tasks {list(prof.tasks)}; each episode draws one input-side and one output-side perturbation (actions, external force) "
         "from a generator seeded by the episode, the same pair for every policy (paired).", "",
         f"Made by `{command}` on {machine}.", "",
         f"| policy | episodes | success [95% CI] | minus {control}, points [95% CI] | paired t-test p | McNemar p |",
