@@ -5,6 +5,7 @@ collision-free; unsupported goals say why."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -42,16 +43,14 @@ def _episode(env, seed: int, sigma: float = 0.0) -> tuple[bool, int]:
     return False, env.max_episode_steps
 
 
-# sha256 of the first 60 clean actions (float64 bytes) on libero_spatial task 0 from
-# reset_random(env, 3) and perturb_start(env, default_rng(3), 0.05, 0.02), no action noise;
-# recorded with EXPERT_VERSION 2 (scipy's rotation vector for the orientation error; version 1's
-# hand-written conversion differed from it in the last bits only)
-GOLDEN_PREFIX60 = "839fd3b1a7ef84ca06c879f09ac0c7d6fa245ddda7bb2e9ef68ab79269eee8e0"
+# the expert's first 60 actions from a seeded start, recorded with EXPERT_VERSION 2. Compared to
+# 1e-5, not bit for bit: MuJoCo's floating point differs in the last bits between CPUs (the
+# bit-exact digest recorded on an Intel Xeon failed on an AMD EPYC), while a change of the expert's
+# behaviour moves its actions by far more
+GOLDEN_ACTIONS = Path(__file__).resolve().parent / "data" / "expert_golden_actions_60.npy"
 
 
-def test_expert_actions_match_golden_digest(fast_env):
-    import hashlib
-
+def test_expert_actions_match_the_golden_actions(fast_env):
     from robustvla.experts import make_expert, perturb_start, reset_random
 
     reset_random(fast_env, 3)
@@ -62,7 +61,7 @@ def test_expert_actions_match_golden_digest(fast_env):
     for _ in range(60):
         actions.append(np.asarray(expert.act(), dtype=np.float64))
         fast_env.step(actions[-1])
-    assert hashlib.sha256(np.array(actions).tobytes()).hexdigest() == GOLDEN_PREFIX60
+    np.testing.assert_allclose(np.array(actions), np.load(GOLDEN_ACTIONS), rtol=0, atol=1e-5)
 
 
 def test_expert_config_sets_the_gains(fast_env):
