@@ -136,8 +136,26 @@ def test_every_notebook_has_its_output_check():
     assert sorted(CHECKS) == [nb.stem for nb in NOTEBOOKS]
 
 
+@pytest.fixture(scope="module")
+def notebooks_store(tmp_path_factory):
+    """One sqlite MLflow store for every notebook: as under ``reproduce``, a notebook finds the
+    runs an earlier one trained (and, through their content-hashed checkpoints, its cells)."""
+    import os
+
+    uri = f"sqlite:///{tmp_path_factory.mktemp('notebooks-mlflow') / 'mlflow.db'}"
+    before = os.environ.get("MLFLOW_TRACKING_URI")
+    os.environ["MLFLOW_TRACKING_URI"] = uri
+    mlflow.set_tracking_uri(uri)
+    yield uri
+    if before is None:
+        os.environ.pop("MLFLOW_TRACKING_URI", None)
+    else:
+        os.environ["MLFLOW_TRACKING_URI"] = before
+    mlflow.set_tracking_uri(before or "")
+
+
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, mlflow_store):
+def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_store):
     """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"
     executed = run_notebook(notebook, "smoke", reports_dir=reports, out_dir=test_out / "executed")
