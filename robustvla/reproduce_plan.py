@@ -123,6 +123,15 @@ def _sweep(build, policies: list[str | None]) -> SweepConfig:
     return cfg
 
 
+def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: str, method: str, seed: int) -> tuple[Item, str | None]:
+    """A fine-tune of the baseline (``label fine-tune``): its run when found, or all its steps
+    to do, "missing (after the baseline)" while there is no baseline to start from."""
+    if base:
+        return _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=seed), runs)
+    rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    return Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
+
+
 def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
     """Table 1's fine-tunes (one per trained column and training seed, from the shared baseline)
     and its cells, one sweep per episode count (``table1_columns``: the profile's columns)."""
@@ -131,11 +140,7 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
     for c in columns:
         if c.method == "byovla":
             continue
-        if base:
-            item, spec = _train_item(f"{c.label} fine-tune", pipeline.finetune_args(prof, dataset, c.method, base, seed=c.train_seed), runs)
-        else:
-            rate = TRAIN_STEPS_PER_S if c.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
-            item, spec = Item(f"train {c.label} fine-tune ({c.method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
+        item, spec = _finetune_item(prof, dataset, base, runs, c.label, c.method, c.train_seed)
         items.append(item)
         specs[(c.method, c.train_seed)] = spec
     control = specs.get(("baseline", prof.table1_seeds[0]))
@@ -153,11 +158,7 @@ def _mixed_items(prof: Profile, dataset, base: str | None, runs: list) -> list[I
     control: the same fine-tunes as Table 1's, so shared with it) and its mixed cells."""
     items, specs = [], []
     for label, method in (("pi0", "baseline"), ("RobustVLA", "robustvla")):
-        rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
-        if base:
-            item, spec = _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=prof.table1_seeds[0]), runs)
-        else:
-            item, spec = Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
+        item, spec = _finetune_item(prof, dataset, base, runs, label, method, prof.table1_seeds[0])
         items.append(item)
         specs.append(spec)
     policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]

@@ -32,11 +32,11 @@ def mixed_policies(profile, labels=MIXED_COLUMNS, progress: bool = True) -> dict
     from robustvla.eval.table1 import table1_columns, table1_policies  # table1 imports the sweep machinery and the plots
 
     prof = get_profile(profile)
-    valid = [c.label for c in table1_columns(prof) if c.train_seed == prof.table1_seeds[0]]
-    unknown = [lab for lab in labels if lab not in valid]
+    first = [c for c in table1_columns(prof) if c.train_seed == prof.table1_seeds[0]]
+    unknown = [lab for lab in labels if lab not in {c.label for c in first}]
     if unknown:
-        raise ValueError(f"unknown mixed-perturbation columns {unknown}; valid: {', '.join(valid)}")
-    columns = [c for c in table1_columns(prof) if c.label in labels and c.train_seed == prof.table1_seeds[0]]
+        raise ValueError(f"unknown mixed-perturbation columns {unknown}; valid: {', '.join(c.label for c in first)}")
+    columns = [c for c in first if c.label in labels]
     return {c.label: c.spec for c in table1_policies(prof, columns, progress=progress)}
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import mlflow
 from mlflow.entities import Metric, Param
 
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, experiment_name, setup_mlflow
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, experiment_name, find_run_by_hash, setup_mlflow
 
 BUNDLE_VERSION = 1
 CHECKPOINT_ARTIFACT = "checkpoints/last/pretrained_model"
@@ -127,14 +127,6 @@ def read_bundle(folder: str | Path) -> dict:
     return meta
 
 
-def _find_finished(experiment: str, key: str):
-    exp = mlflow.get_experiment_by_name(experiment)
-    if exp is None:
-        return None
-    runs = mlflow.search_runs([exp.experiment_id], filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{key}' and attributes.status = 'FINISHED'", output_format="list", max_results=1)
-    return runs[0] if runs else None
-
-
 def import_bundle(folder: str | Path) -> tuple[str, bool]:
     """(run id, imported): the local FINISHED run of the bundle, created when none with its params
     hash exists (then ``imported`` is True)."""
@@ -142,7 +134,7 @@ def import_bundle(folder: str | Path) -> tuple[str, bool]:
     meta = read_bundle(folder)
     setup_mlflow()
     key = meta["tags"][PARAMS_HASH_TAG]
-    found = _find_finished(meta["experiment"], key)
+    found = find_run_by_hash(meta["experiment"], key)
     if found is not None:
         return found.info.run_id, False
     exp_id = setup_mlflow(meta["experiment"])

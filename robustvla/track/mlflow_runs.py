@@ -128,13 +128,18 @@ def params_hash(params: Mapping[str, Any]) -> str:
 
 def find_run(experiment: str, params: Mapping[str, Any], status: str = "FINISHED") -> Run | None:
     """The newest run of ``experiment`` whose params hash to ``params_hash(params)``, or None."""
+    return find_run_by_hash(experiment, params_hash(params), status)
+
+
+def find_run_by_hash(experiment: str, key: str, status: str = "FINISHED") -> Run | None:
+    """The newest run of ``experiment`` tagged with params hash ``key`` and ``status``, or None."""
     setup_mlflow()
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
         return None
     runs = mlflow.search_runs(
         experiment_ids=[exp.experiment_id],
-        filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{params_hash(params)}' and attributes.status = '{status}'",
+        filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{key}' and attributes.status = '{status}'",
         order_by=["attributes.start_time DESC"],
         max_results=1,
         output_format="list",
