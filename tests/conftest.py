@@ -10,6 +10,37 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
+# Scratch locations the test command sets (scripts/run_tests); under pytest-xdist each worker
+# gets its own below them, so that two workers never write one sqlite store or one dataset.
+SCRATCH_VARS = ("MLFLOW_TRACKING_URI", "ROBUSTVLA_TEST_OUT", "ROBUSTVLA_DATA", "ROBUSTVLA_RESULTS")
+
+
+def worker_scratch(environ: dict, worker: str) -> dict:
+    """The scratch variables of ``environ`` moved into a sub-folder named ``worker``."""
+    moved = {}
+    for var in SCRATCH_VARS:
+        value = environ.get(var)
+        if not value:
+            continue
+        if var == "MLFLOW_TRACKING_URI":
+            if not value.startswith("sqlite:///"):
+                continue  # a server store takes concurrent writers
+            db = Path(value.removeprefix("sqlite:///"))
+            moved[var] = f"sqlite:///{db.parent / worker / db.name}"
+            (db.parent / worker).mkdir(parents=True, exist_ok=True)
+        else:
+            moved[var] = str(Path(value) / worker)
+    return moved
+
+
+def pytest_configure(config):
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if worker:
+        os.environ.update(worker_scratch(os.environ, worker))
+        import torch
+
+        torch.set_num_threads(1)  # one core per worker
+
 
 @pytest.fixture(scope="session")
 def spatial_env():

@@ -12,7 +12,8 @@ from robustvla.notebooks import list_notebooks, run_notebook
 from robustvla.profiles import get_profile
 from robustvla.track.rerun_rec import verify_rrd
 
-pytestmark = pytest.mark.slow
+# slow; and one xdist worker runs them in order: later notebooks use the runs earlier ones made
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("notebooks")]
 NOTEBOOKS = list_notebooks()
 
 
