@@ -14,6 +14,7 @@ from pathlib import Path
 
 from robustvla.profiles import PROJECT_ROOT, Profile, get_profile
 
+HELDOUT_DEMO_SEED = 1  # base seed of the held-out demonstrations (the training demos: 0; seeds are disjoint across base seeds)
 _IMPORTED: set[tuple[str, str]] = set()  # (profile, tracking uri) whose committed bundles this process imported
 
 
@@ -87,17 +88,41 @@ def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     return f"mlflow:{result.run_id}"
 
 
-def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
+def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0, method_kwargs: dict | None = None) -> str:
     """``mlflow:<run_id>`` of the baseline fine-tuned for the profile's ``finetune_steps`` with
     ``method`` and training seed ``seed`` (paper section 5.1: RobustVLA starts from the clean
     policy). ``method="baseline"`` is the matched control: the same extra steps of the clean
     objective, so every Table 1 column starts from the same checkpoint and sees the same data,
-    optimiser settings and number of steps (Table 1's protocol)."""
+    optimiser settings and number of steps (Table 1's protocol). ``method_kwargs`` changes the
+    method's hyperparameters (e.g. ``{"eps_out": 0.06}``); the run is keyed by the resolved
+    values, so the paper's defaults named explicitly are the same run as none."""
     from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress)
-    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base, seed=seed), progress=progress).run_id}"
+    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base, seed=seed), progress=progress, method_kwargs=method_kwargs).run_id}"
+
+
+def heldout_demo_config(profile: str | Profile):
+    """Demonstrations no policy trains on: the profile's tasks and settings, another base seed
+    (so other placements and start noise), ``heldout_demos_per_task`` episodes per task."""
+    prof = get_profile(profile)
+    return dataclasses.replace(demo_config(prof), episodes=prof.heldout_demos_per_task, seed=HELDOUT_DEMO_SEED)
+
+
+def heldout_demos(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """The profile's held-out demonstration folder (:func:`heldout_demo_config`), generated when missing."""
+    from robustvla.data import data_dir
+    from robustvla.data.cli_demos import run_demos
+    from robustvla.data.demos import verify_dataset
+
+    prof = get_profile(profile)
+    cfg = heldout_demo_config(prof)
+    path = (Path(root) if root is not None else data_dir() / "demos") / cfg.name
+    if path.exists():
+        verify_dataset(path)
+        return path
+    return run_demos(cfg, path.parent, profile=prof.name)
 
 
 def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str, seed: int = 0):

@@ -63,6 +63,15 @@ class Profile:
     table1_seeds: tuple[int, ...] = (0, 1)  # training seeds of pi0 and RobustVLA (the other columns: the first)
     mixed_episodes: int = 50  # paired episodes per task of the mixed-perturbation comparison (Fig. 4c: >= 200 per policy over the tasks)
     table1_column_labels: tuple[str, ...] | None = None  # the Table 1 notebook's default columns (None: all of table1_columns())
+    # pi0 against RobustVLA under varying noise level (07_robust_sweep): (perturbation, its unified
+    # levels) pairs on the paper's range (action 0.5-5%, images 3.9-35% of the largest value)
+    robust_sweep_levels: tuple[tuple[str, tuple[float, ...]], ...] = (("action/gaussian", (0.005, 0.0125, 0.025, 0.05)), ("observation/gaussian", (0.039, 0.1, 0.2, 0.35)))
+    robust_sweep_episodes: int = 10  # paired episodes per (task, level) of 07_robust_sweep
+    # the action-eps ablation and the loss-success correlation (09_action_eps)
+    eps_ablation: tuple[float, ...] = (0.015, 0.03, 0.06)  # RobustVLA's eps_out (0.03: Table 1's own model)
+    eps_ablation_episodes: int = 10  # paired episodes per (task, row) on clean and the 5 action rows
+    heldout_demos_per_task: int = 5  # demonstrations no model trains on, for the adversarial loss
+    heldout_loss_frames: int = 512  # held-out frames the adversarial loss is averaged over
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -120,6 +129,12 @@ PROFILES: dict[str, Profile] = {
         table1_minor_episodes=1,
         table1_seed_episodes=1,
         mixed_episodes=1,
+        robust_sweep_levels=(("action/gaussian", (0.05,)), ("observation/gaussian", (0.35,))),
+        robust_sweep_episodes=1,
+        eps_ablation=(0.015, 0.03),
+        eps_ablation_episodes=1,
+        heldout_demos_per_task=1,
+        heldout_loss_frames=16,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them
@@ -154,6 +169,10 @@ PROFILES: dict[str, Profile] = {
         table1_episodes=50,
         table1_minor_episodes=50,
         table1_seed_episodes=50,
+        robust_sweep_episodes=50,
+        eps_ablation_episodes=50,
+        heldout_demos_per_task=10,
+        heldout_loss_frames=4096,
     ),
 }
 

@@ -9,8 +9,13 @@ Committed data, per notebook:
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
   (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
+- ``07_robust_sweep``: ``robust_sweep_episodes.csv`` (one row per episode) and
+  ``robust_sweep_run.json`` -> ``robust_sweep.md`` and ``fig_robust_sweep.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
   made) -> ``mixed.md`` and ``fig4c_mixed.png``;
+- ``09_action_eps``: ``action_eps_episodes.csv`` (one row per episode), ``action_eps_losses.csv``
+  (one held-out loss per model) and ``action_eps_run.json`` -> ``action_eps.md`` and
+  ``fig_loss_success.png``;
 - ``11_inference_speed``: ``inference_speed.json`` (every timed query and episode) ->
   ``inference_speed.md`` and ``fig4b_inference_speed.png``;
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
@@ -86,13 +91,25 @@ def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:
 MIXED_CSV, MIXED_RUN = "mixed_episodes.csv", "mixed_run.json"
 
 
+def _save_episodes(out_dir: Path, episodes: pd.DataFrame, made: dict, csv: str, run: str, sort_keys: bool = True) -> None:
+    """A report's data: one row per episode (``csv``) and how it was made (``run``, JSON)."""
+    episodes.to_csv(out_dir / csv, index=False)
+    (out_dir / run).write_text(json.dumps(made, indent=1, sort_keys=sort_keys) + "\n")
+
+
+def _rebuild_episodes(out_dir: Path, prof: Profile, csv: str, run: str, write) -> list[Path]:
+    """``write(episodes, out_dir, prof, made)`` from the committed ``csv`` and ``run``; [] without them."""
+    if not (out_dir / csv).exists() or not (out_dir / run).exists():
+        return []
+    return write(pd.read_csv(out_dir / csv), out_dir, prof, json.loads((out_dir / run).read_text()))
+
+
 def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
     """Fig. 4c (``fig4c_mixed.png``) and ``mixed.md`` from one row per episode, which is saved
     beside them (``mixed_episodes.csv``) with ``made`` (command, machine) in ``mixed_run.json``."""
     prof = get_profile(profile)
     out_dir = Path(out_dir)
-    episodes.to_csv(out_dir / MIXED_CSV, index=False)
-    (out_dir / MIXED_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
+    _save_episodes(out_dir, episodes, made, MIXED_CSV, MIXED_RUN)
     control = made.get("control", MIXED_COLUMNS[0])
     stats = mixed_statistics(episodes, control)
     md = out_dir / "mixed.md"
@@ -103,9 +120,65 @@ def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pro
 
 
 def _rebuild_mixed(out_dir: Path, prof: Profile) -> list[Path]:
-    if not (out_dir / MIXED_CSV).exists() or not (out_dir / MIXED_RUN).exists():
+    return _rebuild_episodes(out_dir, prof, MIXED_CSV, MIXED_RUN, write_mixed_report)
+
+
+ROBUST_SWEEP_CSV, ROBUST_SWEEP_RUN = "robust_sweep_episodes.csv", "robust_sweep_run.json"
+
+
+def write_robust_sweep_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """The paper's ``fig:noise_level_robustness`` (``fig_robust_sweep.png``) and
+    ``robust_sweep.md`` from one row per episode, saved beside them with ``made`` (command,
+    machine, control and treated labels)."""
+    from robustvla.eval.robust_sweep import ROBUST_SWEEP_COLUMNS, paired_gains, robust_sweep_markdown, robust_sweep_tests
+    from robustvla.plots.robust_sweep import robust_sweep_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, ROBUST_SWEEP_CSV, ROBUST_SWEEP_RUN)
+    control, treated = made.get("control", ROBUST_SWEEP_COLUMNS[0]), made.get("treated", ROBUST_SWEEP_COLUMNS[1])
+    gains = paired_gains(episodes, control, treated)
+    tests = robust_sweep_tests(episodes, control, treated)
+    md = out_dir / "robust_sweep.md"
+    md.write_text(robust_sweep_markdown(gains, tests, prof, made.get("command", "?"), made.get("machine", "?"), control, treated))
+    fig = out_dir / "fig_robust_sweep.png"
+    robust_sweep_figure(gains, control, treated, title=f"{control} vs {treated} under varying noise: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_robust_sweep(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, ROBUST_SWEEP_CSV, ROBUST_SWEEP_RUN, write_robust_sweep_report)
+
+
+EPS_CSV, EPS_RUN, EPS_LOSSES = "action_eps_episodes.csv", "action_eps_run.json", "action_eps_losses.csv"
+
+
+def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict, losses: pd.DataFrame | None = None) -> list[Path]:
+    """``tab:epsilon_ablation`` and ``fig:loss_success`` (``action_eps.md``,
+    ``fig_loss_success.png``) from one row per episode and one held-out loss per model
+    (``losses``; read from ``action_eps_losses.csv`` when None), all saved beside them."""
+    from robustvla.eval.action_eps import eps_markdown, eps_points, eps_success_table, loss_success_correlation
+    from robustvla.plots.action_eps import loss_success_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    losses = pd.read_csv(out_dir / EPS_LOSSES) if losses is None else losses
+    _save_episodes(out_dir, episodes, made, EPS_CSV, EPS_RUN)
+    losses.to_csv(out_dir / EPS_LOSSES, index=False)
+    success = eps_success_table(episodes)
+    points = eps_points(success, losses)
+    corr = loss_success_correlation(points)
+    md = out_dir / "action_eps.md"
+    md.write_text(eps_markdown(success, points, corr, prof, made))
+    fig = out_dir / "fig_loss_success.png"
+    loss_success_figure(points, corr, title=f"Loss vs action success: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_action_eps(out_dir: Path, prof: Profile) -> list[Path]:
+    if not (out_dir / EPS_LOSSES).exists():
         return []
-    return write_mixed_report(pd.read_csv(out_dir / MIXED_CSV), out_dir, prof, json.loads((out_dir / MIXED_RUN).read_text()))
+    return _rebuild_episodes(out_dir, prof, EPS_CSV, EPS_RUN, write_action_eps_report)
 
 
 VERSUS_CSV, VERSUS_RUN = "pi0_vs_byovla_episodes.csv", "pi0_vs_byovla_run.json"
@@ -120,8 +193,7 @@ def write_versus_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pr
 
     prof = get_profile(profile)
     out_dir = Path(out_dir)
-    episodes.to_csv(out_dir / VERSUS_CSV, index=False)
-    (out_dir / VERSUS_RUN).write_text(json.dumps(made, indent=1) + "\n")  # key order kept: the report lists the columns in it
+    _save_episodes(out_dir, episodes, made, VERSUS_CSV, VERSUS_RUN, sort_keys=False)  # key order kept: the report lists the columns in it
     table = paired_table_from_episodes(episodes.assign(success=episodes.outcome == "success"), a, b)
     md = out_dir / "pi0_vs_byovla.md"
     md.write_text(versus_markdown(table, a, b, prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("episodes", {})))
@@ -131,9 +203,7 @@ def write_versus_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pr
 
 
 def _rebuild_versus(out_dir: Path, prof: Profile) -> list[Path]:
-    if not (out_dir / VERSUS_CSV).exists() or not (out_dir / VERSUS_RUN).exists():
-        return []
-    return write_versus_report(pd.read_csv(out_dir / VERSUS_CSV), out_dir, prof, json.loads((out_dir / VERSUS_RUN).read_text()))
+    return _rebuild_episodes(out_dir, prof, VERSUS_CSV, VERSUS_RUN, write_versus_report)
 
 
 def write_inference_speed_report(report: dict, out_dir: Path, profile: str | Profile) -> list[Path]:
@@ -157,7 +227,7 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
     return write_inference_speed_report(json.loads(path.read_text()), out_dir, prof) if path.exists() else []
 
 
-REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "08_mixed": _rebuild_mixed,
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
               "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus}
 
 

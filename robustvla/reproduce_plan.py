@@ -19,7 +19,9 @@ from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
 from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, policy_version, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
+from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.mixed import mixed_config
+from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
 from robustvla.track import experiment_name, setup_mlflow
@@ -81,11 +83,17 @@ def _steps_done(run) -> int:
 PLACES = ("train.dataset", "train.init_from")  # where the data and the start live: logged, not keyed (a run imported from a bundle has the originals)
 
 
-def _train_item(label: str, args, runs: list) -> tuple[Item, str | None]:
-    """The run whose training arguments are ``args`` (finished, else the newest unfinished). As
-    the trainer keys runs, the places are not compared (PLACES); a fine-tune's start is compared
-    by its content hash (``init.version``) instead of its run id."""
+def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None) -> tuple[Item, str | None]:
+    """The run whose training arguments are ``args`` and whose method has the hyperparameters
+    ``method_kwargs`` resolves to (finished, else the newest unfinished). As the trainer keys
+    runs, the places are not compared (PLACES); a fine-tune's start is compared by its content
+    hash (``init.version``) instead of its run id."""
+    from robustvla.robust.methods import get_method
+
     wanted = {k: v for k, v in flatten_params({"train": args.identity()}).items() if k not in PLACES}
+    method = get_method(args.method, **(method_kwargs or {}))
+    if hasattr(method, "params"):  # robust methods: their hyperparameters key the run too
+        wanted.update(flatten_params({"method": method.params()}))
     if args.init_from:
         wanted["init.version"] = policy_version(args.init_from)
     matching = [r for r in runs if all(r.data.params.get(k) == v for k, v in wanted.items())]
@@ -123,11 +131,11 @@ def _sweep(build, policies: list[str | None]) -> SweepConfig:
     return cfg
 
 
-def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: str, method: str, seed: int) -> tuple[Item, str | None]:
+def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: str, method: str, seed: int, method_kwargs: dict | None = None) -> tuple[Item, str | None]:
     """A fine-tune of the baseline (``label fine-tune``): its run when found, or all its steps
     to do, "missing (after the baseline)" while there is no baseline to start from."""
     if base:
-        return _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=seed), runs)
+        return _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=seed), runs, method_kwargs)
     rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     return Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
 
@@ -153,16 +161,45 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
     return items
 
 
-def _mixed_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
-    """Fig. 4c's policies (Table 1's control and RobustVLA at the first seed, BYOVLA around the
-    control: the same fine-tunes as Table 1's, so shared with it) and its mixed cells."""
+def _control_and_robust(prof: Profile, dataset, base: str | None, runs: list) -> tuple[list[Item], list[str | None]]:
+    """Table 1's control and RobustVLA at the first seed (the same fine-tunes as Table 1's, so
+    shared with it): their items and policy specs (None while untrained)."""
     items, specs = [], []
     for label, method in (("pi0", "baseline"), ("RobustVLA", "robustvla")):
         item, spec = _finetune_item(prof, dataset, base, runs, label, method, prof.table1_seeds[0])
         items.append(item)
         specs.append(spec)
+    return items, specs
+
+
+def _mixed_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Fig. 4c's policies (:func:`_control_and_robust`, and BYOVLA around the control) and its mixed cells."""
+    items, specs = _control_and_robust(prof, dataset, base, runs)
     policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]
-    items.append(_cells_item("mixed-perturbation cells", _sweep(lambda p: mixed_config(prof, p), policies)))
+    return [*items, _cells_item("mixed-perturbation cells", _sweep(lambda p: mixed_config(prof, p), policies))]
+
+
+def _robust_sweep_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """The noise-level sweep's two policies (:func:`_control_and_robust`) and its cells."""
+    items, specs = _control_and_robust(prof, dataset, base, runs)
+    return [*items, _cells_item("noise-level cells of pi0 and RobustVLA", _sweep(lambda p: robust_sweep_config(prof, p), specs))]
+
+
+def _action_eps_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """The eps ablation's models (pi0 and RobustVLA at each eps, the eps 0.03 ones Table 1's),
+    the held-out demonstrations, and the cells of clean and the action rows."""
+    items, specs = [], []
+    for label, kwargs in eps_model_kwargs(prof).items():
+        method = "baseline" if kwargs is None else "robustvla"
+        shared = {None: "pi0", "{}": "RobustVLA"}.get(None if kwargs is None else str(kwargs))  # Table 1's own runs: listed (and counted) once
+        item, spec = _finetune_item(prof, dataset, base, runs, shared or label, method, prof.table1_seeds[0], kwargs)
+        items.append(item)
+        specs.append(spec)
+    held = pipeline.heldout_demo_config(prof)
+    done = (pipeline.demos_path(prof).parent / held.name / MANIFEST).exists()
+    items.append(Item(f"held-out demos {held.name}", "complete" if done else "missing", demos=0 if done else held.episodes * len(held.tasks)))
+    items.append(_cells_item("clean and action-row cells of the eps models", _sweep(lambda p: eps_config(prof, p), specs)))
+    items.append(Item("held-out adversarial loss of each model", "always run", minutes=2 * len(specs)))
     return items
 
 
@@ -180,7 +217,9 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
         "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
+    plans["07_robust_sweep"] = [demos, base_item, *_robust_sweep_items(prof, dataset, base, runs)]
     plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
+    plans["09_action_eps"] = [demos, base_item, *_action_eps_items(prof, dataset, base, runs)]
     mixed = plans["08_mixed"]
     plans["11_inference_speed"] = [demos, base_item, mixed[2], mixed[3], Item("timing pi0, RobustVLA and BYOVLA(pi0)", "always run", minutes=10)]
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]

@@ -105,6 +105,46 @@ def _check_mixed(out, prof):
     assert (out / "mixed.md").read_text() == report
 
 
+def _check_robust_sweep(out, prof):
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "robust_sweep_episodes.csv")
+    grid = dict(prof.robust_sweep_levels)
+    cells = 1 + sum(len(v) for v in grid.values())  # clean + every (perturbation, level)
+    assert set(eps.policy) == {"pi0", "RobustVLA"} and len(eps) == 2 * cells * len(prof.tasks) * prof.robust_sweep_episodes
+    assert set(eps.perturbation) == {"clean", *grid} and set(eps[eps.perturbation == "clean"].level) == {0.0}
+    assert (eps.groupby(["perturbation", "level", "task", "index"]).seed.nunique() == 1).all()  # the same episode for both: paired
+    report = (out / "robust_sweep.md").read_text()
+    assert "robust x level" in report and "power" in report and "| action/gaussian | 5% |" in report
+    assert (out / "fig_robust_sweep.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["07_robust_sweep"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "robust_sweep.md").read_text() == report
+
+
+def _check_action_eps(out, prof):
+    from robustvla.eval.action_eps import EPS_ROWS, eps_model_kwargs
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "action_eps_episodes.csv")
+    models = list(eps_model_kwargs(prof))
+    assert list(dict.fromkeys(eps.policy)) == models and set(eps.perturbation) == set(EPS_ROWS)
+    assert len(eps) == len(models) * len(EPS_ROWS) * len(prof.tasks) * prof.eps_ablation_episodes
+    assert (eps.groupby(["perturbation", "task", "index"]).seed.nunique() == 1).all()  # paired
+    losses = pd.read_csv(out / "action_eps_losses.csv")
+    assert list(losses.policy) == models and (losses.frames == prof.heldout_loss_frames).all() and (losses.loss >= 0).all()
+    assert len(set(losses.spec)) == len(models)  # each eps its own run
+    report = (out / "action_eps.md").read_text()
+    assert "**action average**" in report and "| paper, action average |" in report
+    averages = eps[eps.perturbation != "clean"].groupby("policy").success.mean()
+    if averages.nunique() > 1:
+        assert f"r stands on {len(models)} points" in report
+    else:  # smoke models often all fail: r is undefined, and the report says why
+        assert "is the same for all" in report and "r is undefined" in report
+    assert (out / "fig_loss_success.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["09_action_eps"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "action_eps.md").read_text() == report
+
+
 def _check_pi0_vs_byovla(out, prof):
     from robustvla.reports import rebuild_from_committed
 
@@ -129,7 +169,7 @@ def _check_inference_speed(out, prof):
 
 
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
-          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "08_mixed": _check_mixed,
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
           "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla}
 
 

@@ -29,15 +29,9 @@ PAPER_GAIN = 14.5  # RobustVLA - pi0 under mixed perturbations, points (paper, F
 
 def mixed_policies(profile, labels=MIXED_COLUMNS, progress: bool = True) -> dict[str, str]:
     """{label: policy spec} of Table 1's columns ``labels`` at their first training seed."""
-    from robustvla.eval.table1 import table1_columns, table1_policies  # table1 imports the sweep machinery and the plots
+    from robustvla.eval.table1 import first_seed_policies  # table1 imports the sweep machinery and the plots
 
-    prof = get_profile(profile)
-    first = [c for c in table1_columns(prof) if c.train_seed == prof.table1_seeds[0]]
-    unknown = [lab for lab in labels if lab not in {c.label for c in first}]
-    if unknown:
-        raise ValueError(f"unknown mixed-perturbation columns {unknown}; valid: {', '.join(c.label for c in first)}")
-    columns = [c for c in first if c.label in labels]
-    return {c.label: c.spec for c in table1_policies(prof, columns, progress=progress)}
+    return first_seed_policies(profile, labels, progress=progress)
 
 
 def mixed_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:

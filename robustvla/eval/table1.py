@@ -245,6 +245,17 @@ def table1_columns(profile, labels: list[str] | None = None, seeds: list[int] | 
     return base + extra
 
 
+def first_seed_policies(profile, labels, progress: bool = True) -> dict[str, str]:
+    """{label: policy spec} of the columns ``labels`` at the profile's first training seed
+    (trained when missing, :func:`table1_policies`): the policies other figures share with Table 1."""
+    prof = get_profile(profile)
+    first = [c for c in table1_columns(prof) if c.train_seed == prof.table1_seeds[0]]
+    unknown = [lab for lab in labels if lab not in {c.label for c in first}]
+    if unknown:
+        raise ValueError(f"unknown columns {unknown}; valid: {', '.join(c.label for c in first)}")
+    return {c.label: c.spec for c in table1_policies(prof, [c for c in first if c.label in labels], progress=progress)}
+
+
 def seed_pairs(columns: list[Table1Column]) -> dict[str, str]:
     """First-seed column label -> the label of each further seed's column (one per method)."""
     first = {(c.method): c for c in columns if "(seed " not in c.label}

@@ -1,0 +1,238 @@
+"""The action-eps ablation (``tab:epsilon_ablation``) and the loss-success correlation (``fig:loss_success``).
+
+Models, every one a fine-tune of the cpu baseline under Table 1's protocol (:func:`eps_models`):
+pi0 (Table 1's control, seed 0), RobustVLA at each eps of the profile's ``eps_ablation`` in Table
+1's action-eps space (eps 0.03 there is Table 1's own RobustVLA, the same run), and RobustVLA at
+eps 0.03 in the other space. They are evaluated on clean and the 5 action rows at the profile's
+``eps_ablation_episodes`` per (task, row), paired (episode ``i`` of a row has one init state and
+seed for all), so that pi0's and RobustVLA's cells are Table 1's own.
+
+For each model the adversarial flow-matching loss of eq. 4 is measured on held-out demonstration
+frames with one ball for all (:mod:`robustvla.robust.heldout_loss`). :func:`loss_success_correlation`
+relates it to the action-row success: Pearson r with its p and a bootstrap interval over the
+models. The paper's r stands on about four points; so does this one, and the report says so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from robustvla import perturbations as P
+from robustvla.eval.stats import wilson_interval
+from robustvla.eval.sweep import SweepConfig, profile_sweep_defaults
+from robustvla.profiles import get_profile
+
+ACTION_ROWS = tuple(P.names("action"))
+EPS_ROWS = ("clean", *ACTION_ROWS)
+CONTROL = "pi0"
+# the paper's tab:epsilon_ablation, action average (%), and its fig:loss_success: r = -0.953 (p < 0.05)
+PAPER_ACTION_AVERAGE = {"pi0": 44.5, "eps=0.015": 51.8, "eps=0.03": 53.3, "eps=0.06": 53.2}
+PAPER_R = -0.953
+LOSS_EPS = 0.03  # the fixed ball of the held-out loss, for every model
+LOSS_STEPS = 3
+EPS_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason")
+
+
+def table1_eps_space() -> str:
+    """The action-eps space Table 1's RobustVLA trains in (RobustObjective's default)."""
+    import dataclasses
+
+    from robustvla.robust.robust_methods import RobustObjective
+
+    return {f.name: f.default for f in dataclasses.fields(RobustObjective)}["action_eps_space"]
+
+
+def other_eps_space() -> str:
+    from robustvla.robust.robust_methods import ACTION_EPS_SPACES
+
+    return next(s for s in ACTION_EPS_SPACES if s != table1_eps_space())
+
+
+def eps_label(eps: float, space: str | None = None) -> str:
+    """A model's label: ``eps=0.03`` in Table 1's space, ``eps=0.03 (raw)`` in the other.
+
+    >>> eps_label(0.015), eps_label(0.03, "raw") == "eps=0.03 (raw)" or eps_label(0.03, "raw") == "eps=0.03"
+    ('eps=0.015', True)
+    """
+    return f"eps={eps:g}" + (f" ({space})" if space and space != table1_eps_space() else "")
+
+
+def eps_model_kwargs(profile) -> dict[str, dict | None]:
+    """{label: RobustVLA's method kwargs} of the ablation, pi0 (None: the control) first.
+
+    >>> kw = eps_model_kwargs("cpu"); list(kw)[:4], kw["eps=0.03"]
+    (['pi0', 'eps=0.015', 'eps=0.03', 'eps=0.06'], {})
+    """
+    import dataclasses
+
+    from robustvla.robust.robust_methods import RobustObjective
+
+    prof = get_profile(profile)
+    default_eps = {f.name: f.default for f in dataclasses.fields(RobustObjective)}["eps_out"]
+    models: dict[str, dict | None] = {CONTROL: None}
+    for eps in prof.eps_ablation:
+        models[eps_label(eps)] = {} if eps == default_eps else {"eps_out": eps}  # the default: Table 1's own RobustVLA
+    models[eps_label(LOSS_EPS, other_eps_space())] = {"eps_out": LOSS_EPS, "action_eps_space": other_eps_space()}
+    return models
+
+
+def eps_models(profile, progress: bool = True) -> dict[str, str]:
+    """{label: policy spec} of :func:`eps_model_kwargs`, each trained when missing."""
+    from robustvla import pipeline
+
+    prof = get_profile(profile)
+    seed = prof.table1_seeds[0]
+    out = {}
+    for label, kwargs in eps_model_kwargs(prof).items():
+        if kwargs is None:
+            out[label] = pipeline.finetuned_policy(prof, "baseline", progress=progress, seed=seed)
+        else:
+            out[label] = pipeline.finetuned_policy(prof, "robustvla", progress=progress, seed=seed, method_kwargs=kwargs)
+    return out
+
+
+def eps_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
+    """Clean and the 5 action rows at their paper defaults (Table 1's cells), paired."""
+    prof = get_profile(profile)
+    return SweepConfig.from_dict({
+        **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": list(EPS_ROWS),
+        "episodes": episodes or prof.eps_ablation_episodes, "workers": workers or prof.workers, "record_episodes": 0,
+    })
+
+
+def eps_episode_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
+    """One row per stored episode (:data:`EPS_EPISODE_COLUMNS`), ``policy`` the model's label."""
+    from robustvla.eval.harness import episode_outcome, load_episodes
+    from robustvla.eval.sweep import build_cells
+
+    by_spec = {spec: label for label, spec in labels.items()}
+    rows = []
+    for cell in build_cells(cfg):
+        for ep in load_episodes(cell, root):
+            outcome = episode_outcome(ep)
+            rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
+                         "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed")}, "outcome": outcome,
+                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
+    return pd.DataFrame(rows, columns=list(EPS_EPISODE_COLUMNS))
+
+
+def eps_losses(profile, labels: dict[str, str], space: str | None = None, eps: float = LOSS_EPS, steps: int = LOSS_STEPS, frames: int | None = None, seed: int = 0) -> pd.DataFrame:
+    """Per model: the held-out adversarial loss (:func:`robustvla.robust.heldout_loss.heldout_adversarial_loss`)
+    on ``frames`` (default the profile's ``heldout_loss_frames``) of the profile's held-out
+    demonstrations, the ball ``eps`` in ``space`` (default Table 1's) for every model."""
+    from robustvla import pipeline
+    from robustvla.data.demos import open_dataset
+    from robustvla.policies.loading import load_policy
+    from robustvla.robust.data import InMemoryDemos, normalized_per_raw
+    from robustvla.robust.heldout_loss import heldout_adversarial_loss, heldout_frames
+
+    prof = get_profile(profile)
+    space = space or table1_eps_space()
+    heldout = open_dataset(pipeline.heldout_demos(prof))
+    train_stats = open_dataset(pipeline.demos(prof)).meta.stats["action"]
+    rows, data = [], {}
+    for label, spec in labels.items():
+        runner = load_policy(spec)
+        cfg = runner.policy.config
+        key = (cfg.chunk_size, cfg.image_resolution[0])
+        if key not in data:  # decoded once per chunk size and resolution
+            data[key] = InMemoryDemos(heldout, chunk_size=cfg.chunk_size, resolution=cfg.image_resolution[0])
+        demos = data[key]
+        units = normalized_per_raw(train_stats, "MEAN_STD")
+        got = heldout_adversarial_loss(runner, demos, heldout_frames(frames or prof.heldout_loss_frames, len(demos)), eps=eps, space=space, steps=steps,
+                                       action_units=units, seed=seed)
+        rows.append({"policy": label, "spec": spec, **got})
+    return pd.DataFrame(rows)
+
+
+def eps_success_table(eps: pd.DataFrame) -> pd.DataFrame:
+    """Per model (in order of appearance) and row: finished episodes, success rate and Wilson 95%
+    interval; plus ``action average`` (the 5 action rows pooled), the number the paper tabulates."""
+    eps = eps[eps.outcome != "error"]
+    rows = []
+    for policy in dict.fromkeys(eps.policy):
+        mine = eps[eps.policy == policy]
+        groups = [(r, mine[mine.perturbation == r]) for r in EPS_ROWS] + [("action average", mine[mine.perturbation.isin(ACTION_ROWS)])]
+        for row, grp in groups:
+            k, n = int(grp.success.sum()), len(grp)
+            lo, hi = wilson_interval(k, n)
+            rows.append({"policy": policy, "row": row, "episodes": n, "success": k / n if n else np.nan, "ci_low": lo, "ci_high": hi})
+    return pd.DataFrame(rows)
+
+
+def loss_success_correlation(points: pd.DataFrame, boot: int = 2000, seed: int = 0) -> dict:
+    """Pearson r between ``loss`` and ``success`` over the rows of ``points`` (one per model), its
+    two-sided p, the least-squares line, and a percentile bootstrap 95% interval of r over the
+    models (resamples with fewer than 3 distinct points are dropped and counted).
+
+    >>> pts = pd.DataFrame({"loss": [1.0, 2.0, 3.0, 4.0], "success": [0.8, 0.7, 0.5, 0.4]})
+    >>> r = loss_success_correlation(pts, boot=200); round(r["r"], 3), r["points"]
+    (-0.99, 4)
+    """
+    from scipy import stats
+
+    x, y = points.loss.to_numpy(float), points.success.to_numpy(float)
+    n = len(x)
+    if n < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        why = f"{n} models have both a loss and a success rate (3 are needed)" if n < 3 else \
+            f"the {'loss' if np.ptp(x) == 0 else 'action-average success'} is the same for all {n} models, so r is undefined"
+        return {"points": n, "r": np.nan, "p_value": np.nan, "slope": np.nan, "intercept": np.nan, "r_low": np.nan, "r_high": np.nan, "boot_dropped": 0, "why": why}
+    fit = stats.pearsonr(x, y)
+    slope, intercept = np.polyfit(x, y, 1)
+    rng = np.random.default_rng(seed)
+    rs, dropped = [], 0
+    for _ in range(boot):
+        i = rng.integers(0, n, n)
+        if len(set(i)) < 3 or np.ptp(x[i]) == 0 or np.ptp(y[i]) == 0:
+            dropped += 1
+            continue
+        rs.append(np.corrcoef(x[i], y[i])[0, 1])
+    lo, hi = (np.percentile(rs, [2.5, 97.5]) if rs else (np.nan, np.nan))
+    return {"points": n, "r": float(fit.statistic), "p_value": float(fit.pvalue), "slope": float(slope), "intercept": float(intercept),
+            "r_low": float(lo), "r_high": float(hi), "boot_dropped": dropped, "why": ""}
+
+
+def eps_points(success: pd.DataFrame, losses: pd.DataFrame) -> pd.DataFrame:
+    """One row per final model: its action-average success (with interval) beside its held-out loss."""
+    avg = success[success.row == "action average"][["policy", "success", "ci_low", "ci_high", "episodes"]]
+    return avg.merge(losses, on="policy", how="inner")
+
+
+def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profile, made: dict) -> str:
+    """The report: the ablation table, the losses, the correlation and what it rests on."""
+    prof = get_profile(profile)
+    policies = list(dict.fromkeys(success.policy))
+    lines = [
+        "# Action-eps ablation and the loss-success correlation (paper tab:epsilon_ablation, fig:loss_success)", "",
+        f"Profile `{prof.name}`: {prof.suite} tasks {list(prof.tasks)}. Every model is a fine-tune of the same baseline under Table 1's protocol; "
+        f"RobustVLA's action ball is in Table 1's space (`{made.get('table1_space', '?')}`) unless its label names the other. "
+        "Episode i of a row has the same init state and seed for every model (paired); errors are left out.", "",
+        f"Made by `{made.get('command', '?')}` on {made.get('machine', '?')}.", "",
+        "## Success (%), clean and the 5 action rows", "",
+        "| row | " + " | ".join(policies) + " |", "|---|" + "---|" * len(policies),
+    ]
+    for row in [*EPS_ROWS, "action average"]:
+        cells = []
+        for p in policies:
+            r = success[(success.policy == p) & (success.row == row)]
+            cells.append("" if r.empty or not r.episodes.iloc[0] else f"{100 * r.success.iloc[0]:.0f} [{100 * r.ci_low.iloc[0]:.0f}, {100 * r.ci_high.iloc[0]:.0f}]")
+        lines.append(f"| {'**action average**' if row == 'action average' else row} | " + " | ".join(cells) + " |")
+    lines.append("| paper, action average | " + " | ".join(f"{PAPER_ACTION_AVERAGE[p]:.1f}" if p in PAPER_ACTION_AVERAGE else "" for p in policies) + " |")
+    lines += ["", f"## Adversarial flow-matching loss on held-out frames (eq. 4, eps {made.get('loss_eps', LOSS_EPS)} in `{made.get('loss_space', '?')}` units, "
+              f"{made.get('loss_steps', LOSS_STEPS)} PGD steps, the same frames and draws for every model)", "",
+              "| model | held-out frames | adversarial loss [SE] | clean loss [SE] | action-average success |", "|---|---|---|---|---|"]
+    for r in points.itertuples():
+        lines.append(f"| {r.policy} | {r.frames} | {r.loss:.4f} [{r.loss_se:.4f}] | {r.clean:.4f} [{r.clean_se:.4f}] | {100 * r.success:.1f}% |")
+    lines += ["", "## Correlation", ""]
+    if not np.isfinite(corr["r"]):
+        lines.append(f"Not computed: {corr['why']}.")
+    else:
+        lines.append(f"Pearson r = {corr['r']:+.2f} (p = {corr['p_value']:.3g}), bootstrap 95% interval over the models [{corr['r_low']:+.2f}, {corr['r_high']:+.2f}] "
+                     f"({corr['boot_dropped']} degenerate resamples dropped), fitted line success = {corr['slope']:+.3f} x loss {corr['intercept']:+.3f}. "
+                     f"r stands on {corr['points']} points, one per model; the paper's r = {PAPER_R} on about four. With so few points the interval, not r, is the result.")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = ["ACTION_ROWS", "CONTROL", "EPS_EPISODE_COLUMNS", "EPS_ROWS", "LOSS_EPS", "PAPER_ACTION_AVERAGE", "PAPER_R", "LOSS_STEPS", "eps_config", "eps_episode_rows", "eps_label", "eps_losses", "eps_markdown",
+           "eps_model_kwargs", "eps_models", "eps_points", "eps_success_table", "loss_success_correlation", "other_eps_space", "table1_eps_space"]
