@@ -78,29 +78,32 @@ def import_committed_runs(profile: str | Profile) -> list:
     return done
 
 
-def baseline_policy(profile: str | Profile, progress: bool = True) -> str:
-    """``mlflow:<run_id>`` of the profile's trained pi0 baseline (trained when missing)."""
+def baseline_policy(profile: str | Profile, progress: bool = True, backbone: str | None = None) -> str:
+    """``mlflow:<run_id>`` of the profile's trained baseline (trained when missing): its pi0, or
+    ``backbone`` (``pi0_fast``, ``openvla``) on the same demos with the same budget and settings."""
     from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
     import_committed_runs(prof)
-    result = train(train_args(prof, demos(prof)), progress=progress)
+    result = train(train_args(prof, demos(prof), policy=backbone or prof.policy), progress=progress)
     return f"mlflow:{result.run_id}"
 
 
-def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0, method_kwargs: dict | None = None) -> str:
+def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0, method_kwargs: dict | None = None, backbone: str | None = None) -> str:
     """``mlflow:<run_id>`` of the baseline fine-tuned for the profile's ``finetune_steps`` with
     ``method`` and training seed ``seed`` (paper section 5.1: RobustVLA starts from the clean
     policy). ``method="baseline"`` is the matched control: the same extra steps of the clean
     objective, so every Table 1 column starts from the same checkpoint and sees the same data,
     optimiser settings and number of steps (Table 1's protocol). ``method_kwargs`` changes the
     method's hyperparameters (e.g. ``{"eps_out": 0.06}``); the run is keyed by the resolved
-    values, so the paper's defaults named explicitly are the same run as none."""
+    values, so the paper's defaults named explicitly are the same run as none. ``backbone``:
+    the same protocol from that backbone's baseline (:func:`baseline_policy`)."""
     from robustvla.robust.trainer import train  # heavy: torch and lerobot
 
     prof = get_profile(profile)
-    base = baseline_policy(prof, progress=progress)
-    return f"mlflow:{train(finetune_args(prof, demos(prof), method, base, seed=seed), progress=progress, method_kwargs=method_kwargs).run_id}"
+    base = baseline_policy(prof, progress=progress, backbone=backbone)
+    args = finetune_args(prof, demos(prof), method, base, seed=seed, policy=backbone or prof.policy)
+    return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs).run_id}"
 
 
 def heldout_demo_config(profile: str | Profile):
@@ -125,7 +128,8 @@ def heldout_demos(profile: str | Profile, root: str | Path | None = None) -> Pat
     return run_demos(cfg, path.parent, profile=prof.name)
 
 
-def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str, seed: int = 0):
+def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str, seed: int = 0, **changes):
     """The training arguments of a fine-tune of ``init_from`` (see :func:`finetuned_policy`)."""
     prof = get_profile(profile)
-    return train_args(prof, dataset, method=method, steps=prof.finetune_steps, seed=seed, init_from=init_from, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10, warmup_steps=max(1, prof.finetune_steps // 10))
+    return train_args(prof, dataset, method=method, steps=prof.finetune_steps, seed=seed, init_from=init_from, lr=prof.finetune_lr, min_lr=prof.finetune_lr / 10,
+                      warmup_steps=max(1, prof.finetune_steps // 10), **changes)

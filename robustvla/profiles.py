@@ -72,6 +72,7 @@ class Profile:
     eps_ablation_episodes: int = 10  # paired episodes per (task, row) on clean and the 5 action rows
     heldout_demos_per_task: int = 5  # demonstrations no model trains on, for the adversarial loss
     heldout_loss_frames: int = 512  # held-out frames the adversarial loss is averaged over
+    backbone_episodes: int = 5  # paired episodes per (task, row) and per (task, level) of 05_backbones and 06_openvla_table
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -135,6 +136,7 @@ PROFILES: dict[str, Profile] = {
         eps_ablation_episodes=1,
         heldout_demos_per_task=1,
         heldout_loss_frames=16,
+        backbone_episodes=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them
@@ -173,6 +175,7 @@ PROFILES: dict[str, Profile] = {
         eps_ablation_episodes=50,
         heldout_demos_per_task=10,
         heldout_loss_frames=4096,
+        backbone_episodes=50,
     ),
 }
 

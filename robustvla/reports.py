@@ -9,6 +9,11 @@ Committed data, per notebook:
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
   (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
+- ``05_backbones``: ``backbones_episodes.csv`` and ``backbones_sweep_episodes.csv`` (one row per
+  episode), ``backbones_speed.json`` and ``backbones_run.json`` -> ``backbones.md``,
+  ``fig3c_backbones.png`` and ``fig_pi0_vs_fast.png``;
+- ``06_openvla_table``: ``openvla_table_episodes.csv`` and ``openvla_table_run.json`` ->
+  ``openvla_table.md`` and ``table7_openvla.png``;
 - ``07_robust_sweep``: ``robust_sweep_episodes.csv`` (one row per episode) and
   ``robust_sweep_run.json`` -> ``robust_sweep.md`` and ``fig_robust_sweep.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
@@ -181,6 +186,86 @@ def _rebuild_action_eps(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, EPS_CSV, EPS_RUN, write_action_eps_report)
 
 
+BACKBONES_CSV, BACKBONES_SWEEP_CSV, BACKBONES_SPEED, BACKBONES_RUN = "backbones_episodes.csv", "backbones_sweep_episodes.csv", "backbones_speed.json", "backbones_run.json"
+
+
+def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict, sweep: pd.DataFrame | None = None, speed: dict | None = None) -> list[Path]:
+    """Fig. 3c (``fig3c_backbones.png``), the pi0 against pi0-FAST noise-level figure
+    (``fig_pi0_vs_fast.png``) and ``backbones.md`` from one row per episode of the 17-row cells
+    and of the level sweep, and the inference timing; all saved beside them (the sweep and the
+    timing read from there when None)."""
+    from robustvla.eval.backbones import backbone_summary, backbones_markdown
+    from robustvla.eval.robust_sweep import paired_gains
+    from robustvla.eval.table1 import paired_table_from_episodes
+    from robustvla.plots.backbones import backbones_figure
+    from robustvla.plots.robust_sweep import robust_sweep_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    sweep = pd.read_csv(out_dir / BACKBONES_SWEEP_CSV) if sweep is None and (out_dir / BACKBONES_SWEEP_CSV).exists() else sweep
+    speed = json.loads((out_dir / BACKBONES_SPEED).read_text()) if speed is None and (out_dir / BACKBONES_SPEED).exists() else speed
+    _save_episodes(out_dir, episodes, made, BACKBONES_CSV, BACKBONES_RUN)
+    if sweep is not None:
+        sweep.to_csv(out_dir / BACKBONES_SWEEP_CSV, index=False)
+    if speed is not None:
+        (out_dir / BACKBONES_SPEED).write_text(json.dumps(speed, indent=1, default=str) + "\n")
+    summary = backbone_summary(episodes)
+    labelled = episodes.assign(success=episodes.outcome == "success")
+    versus = {b: paired_table_from_episodes(labelled, "pi0", b) for b in summary.policy if b != "pi0" and "pi0" in set(summary.policy)}
+    gains = paired_gains(sweep, "pi0-FAST", "pi0", paper=None) if sweep is not None and {"pi0", "pi0-FAST"} <= set(sweep.policy) else None
+    md = out_dir / "backbones.md"
+    md.write_text(backbones_markdown(summary, versus, gains, speed, {**made, "profile": prof.name}))
+    paths = [md, out_dir / "fig3c_backbones.png"]
+    backbones_figure(summary, title=f"Backbones: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(paths[-1], dpi=120)
+    if gains is not None and len(gains):
+        paths.append(out_dir / "fig_pi0_vs_fast.png")
+        robust_sweep_figure(gains, "pi0-FAST", "pi0", title=f"pi0 vs pi0-FAST under varying noise: profile {prof.name}").savefig(paths[-1], dpi=120)
+    return paths
+
+
+def _rebuild_backbones(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, BACKBONES_CSV, BACKBONES_RUN, write_backbones_report)
+
+
+OPENVLA_CSV, OPENVLA_RUN = "openvla_table_episodes.csv", "openvla_table_run.json"
+
+
+def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Table 7 (``openvla_table.md``, ``table7_openvla.png``): OpenVLA-style against
+    RobustVLA(OpenVLA-style) and against BYOVLA(OpenVLA-style) (clean and the visual rows only) in
+    Table 1's paired format, from one row per episode saved beside them."""
+    from robustvla.eval.backbones import BYOVLA_ROWS_MODALITIES, OPENVLA_COLUMNS
+    from robustvla.eval.table1 import paired_table_from_episodes, table1_markdown
+    from robustvla.plots.versus import versus_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, OPENVLA_CSV, OPENVLA_RUN)
+    labelled = episodes.assign(success=episodes.outcome == "success")
+    control, byovla, robust = OPENVLA_COLUMNS
+    lines = ["# OpenVLA-style with BYOVLA and RobustVLA (paper Table 7)", "",
+             f"Profile `{prof.name}`: {prof.suite} tasks {list(prof.tasks)}, paired episodes (the same init state and seed for every column). "
+             f"RobustVLA(OpenVLA-style) is a fine-tune of the OpenVLA-style baseline under Table 1's protocol (the output term: the one-bin search); "
+             f"the control is the same baseline fine-tuned with the clean objective. BYOVLA edits the images, so on this backbone it is evaluated on clean and "
+             f"the {' and '.join(BYOVLA_ROWS_MODALITIES)} rows only. Made by `{made.get('command', '?')}` on {made.get('machine', '?')}.", ""]
+    tables = {}
+    for other in (robust, byovla):
+        if other in set(episodes.policy) and control in set(episodes.policy):
+            tables[other] = paired_table_from_episodes(labelled, control, other)
+            lines += [f"## {control} against {other}", "", table1_markdown(tables[other], control, other), ""]
+    md = out_dir / "openvla_table.md"
+    md.write_text("\n".join(lines))
+    paths = [md]
+    if robust in tables:
+        paths.append(out_dir / "table7_openvla.png")
+        versus_figure(tables[robust], control, robust, title=f"Table 7: {control} vs {robust}, profile {prof.name}").savefig(paths[-1], dpi=120)
+    return paths
+
+
+def _rebuild_openvla_table(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, OPENVLA_CSV, OPENVLA_RUN, write_openvla_table_report)
+
+
 VERSUS_CSV, VERSUS_RUN = "pi0_vs_byovla_episodes.csv", "pi0_vs_byovla_run.json"
 
 
@@ -227,7 +312,7 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
     return write_inference_speed_report(json.loads(path.read_text()), out_dir, prof) if path.exists() else []
 
 
-REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
               "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus}
 
 

@@ -20,6 +20,7 @@ from robustvla.data.demos import MANIFEST
 from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, policy_version, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
+from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
 from robustvla.eval.mixed import mixed_config
 from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
@@ -131,11 +132,14 @@ def _sweep(build, policies: list[str | None]) -> SweepConfig:
     return cfg
 
 
-def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: str, method: str, seed: int, method_kwargs: dict | None = None) -> tuple[Item, str | None]:
-    """A fine-tune of the baseline (``label fine-tune``): its run when found, or all its steps
-    to do, "missing (after the baseline)" while there is no baseline to start from."""
+def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: str, method: str, seed: int, method_kwargs: dict | None = None,
+                   backbone: str | None = None) -> tuple[Item, str | None]:
+    """A fine-tune of the baseline ``base`` (``label fine-tune``; of ``backbone``'s baseline when
+    given): its run when found, or all its steps to do, "missing (after the baseline)" while
+    there is no baseline to start from."""
     if base:
-        return _train_item(f"{label} fine-tune", pipeline.finetune_args(prof, dataset, method, base, seed=seed), runs, method_kwargs)
+        args = pipeline.finetune_args(prof, dataset, method, base, seed=seed, policy=backbone or prof.policy)
+        return _train_item(f"{label} fine-tune", args, runs, method_kwargs)
     rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     return Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
 
@@ -203,6 +207,44 @@ def _action_eps_items(prof: Profile, dataset, base: str | None, runs: list) -> l
     return items
 
 
+def _backbone_controls(prof: Profile, dataset, base: str | None, runs: list, labels) -> tuple[list[Item], dict[str, str | None]]:
+    """Each backbone's baseline (pi0's is the shared one) and its clean control: items and specs."""
+    items, specs = [], {}
+    for label in labels:
+        kind = BACKBONES[label]
+        if kind == prof.policy:
+            own = base
+        else:
+            item, own = _train_item(f"{label} baseline", pipeline.train_args(prof, dataset, policy=kind), runs)
+            items.append(item)
+        item, specs[label] = _finetune_item(prof, dataset, own, runs, "pi0" if kind == prof.policy else label, "baseline", prof.table1_seeds[0],
+                                           backbone=None if kind == prof.policy else kind)
+        items.append(item)
+    return items, specs
+
+
+def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Fig. 3c: the backbones' baselines and controls, their 17-row cells, the pi0 / pi0-FAST level cells and the timing."""
+    items, specs = _backbone_controls(prof, dataset, base, runs, tuple(BACKBONES))
+    items.append(_cells_item("the backbones' cells (clean + 17)", _sweep(lambda p: backbones_config(prof, p), list(specs.values()))))
+    items.append(_cells_item("pi0 and pi0-FAST noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0"], specs["pi0-FAST"]])))
+    items.append(Item("timing the backbones", "always run", minutes=5))
+    return items
+
+
+def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
+    """Table 7: the OpenVLA-style baseline, its control and RobustVLA fine-tunes, and their cells (BYOVLA on the visual rows)."""
+    items, specs = _backbone_controls(prof, dataset, None, runs, ("OpenVLA-style",))
+    own = _train_item("OpenVLA-style baseline", pipeline.train_args(prof, dataset, policy="openvla"), runs)[1]
+    item, robust = _finetune_item(prof, dataset, own, runs, "RobustVLA(OpenVLA-style)", "robustvla", prof.table1_seeds[0], backbone="openvla")
+    items.append(item)
+    control = specs["OpenVLA-style"]
+    items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust])))
+    items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
+                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [BYOVLA_PREFIX + control if control else None])))
+    return items
+
+
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
@@ -217,6 +259,8 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
         "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
+    plans["05_backbones"] = [demos, base_item, *_backbones_items(prof, dataset, base, runs)]
+    plans["06_openvla_table"] = [demos, *_openvla_items(prof, dataset, runs)]
     plans["07_robust_sweep"] = [demos, base_item, *_robust_sweep_items(prof, dataset, base, runs)]
     plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
     plans["09_action_eps"] = [demos, base_item, *_action_eps_items(prof, dataset, base, runs)]

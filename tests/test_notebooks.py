@@ -145,6 +145,36 @@ def _check_action_eps(out, prof):
     assert (out / "action_eps.md").read_text() == report
 
 
+def _check_backbones(out, prof):
+    from robustvla.eval.backbones import BACKBONES
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "backbones_episodes.csv")
+    assert list(dict.fromkeys(eps.policy)) == list(BACKBONES) and len(eps) == 3 * 18 * len(prof.tasks) * prof.backbone_episodes
+    assert eps.groupby("policy").checkpoint.nunique().eq(1).all() and eps.checkpoint.nunique() == 3  # three trained policies
+    sweep = pd.read_csv(out / "backbones_sweep_episodes.csv")
+    assert set(sweep.policy) == {"pi0", "pi0-FAST"} and set(sweep.level) == {0.0, *prof.levels}
+    report = (out / "backbones.md").read_text()
+    assert "| pi0-FAST |" in report and "comparable" in report and "pi0-FAST against pi0, paired per modality" in report and "s/query" in report
+    assert (out / "fig3c_backbones.png").stat().st_size > 1000 and (out / "fig_pi0_vs_fast.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["05_backbones"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "backbones.md").read_text() == report
+
+
+def _check_openvla_table(out, prof):
+    from robustvla.eval.backbones import OPENVLA_COLUMNS, byovla_rows
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "openvla_table_episodes.csv")
+    control, byovla, robust = OPENVLA_COLUMNS
+    assert set(eps.policy) == set(OPENVLA_COLUMNS)
+    assert set(eps[eps.policy == byovla].perturbation) == set(byovla_rows()) and eps[eps.policy == robust].perturbation.nunique() == 18
+    report = (out / "openvla_table.md").read_text()
+    assert f"## {control} against {robust}" in report and f"## {control} against {byovla}" in report and "McNemar" in report
+    rebuild_from_committed(prof, ["06_openvla_table"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "openvla_table.md").read_text() == report
+
+
 def _check_pi0_vs_byovla(out, prof):
     from robustvla.reports import rebuild_from_committed
 
@@ -169,7 +199,7 @@ def _check_inference_speed(out, prof):
 
 
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
-          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
           "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla}
 
 

@@ -20,7 +20,7 @@ import pandas as pd
 
 from robustvla import perturbations as P
 from robustvla.eval.stats import wilson_interval
-from robustvla.eval.sweep import SweepConfig, profile_sweep_defaults
+from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
 ACTION_ROWS = tuple(P.names("action"))
@@ -103,18 +103,7 @@ def eps_config(profile, policies: list[str], episodes: int | None = None, worker
 
 def eps_episode_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
     """One row per stored episode (:data:`EPS_EPISODE_COLUMNS`), ``policy`` the model's label."""
-    from robustvla.eval.harness import episode_outcome, load_episodes
-    from robustvla.eval.sweep import build_cells
-
-    by_spec = {spec: label for label, spec in labels.items()}
-    rows = []
-    for cell in build_cells(cfg):
-        for ep in load_episodes(cell, root):
-            outcome = episode_outcome(ep)
-            rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
-                         "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed")}, "outcome": outcome,
-                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
-    return pd.DataFrame(rows, columns=list(EPS_EPISODE_COLUMNS))
+    return labelled_episode_rows(root, cfg, labels)[list(EPS_EPISODE_COLUMNS)]
 
 
 def eps_losses(profile, labels: dict[str, str], space: str | None = None, eps: float = LOSS_EPS, steps: int = LOSS_STEPS, frames: int | None = None, seed: int = 0) -> pd.DataFrame:

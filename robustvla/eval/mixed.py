@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from robustvla.eval.stats import mcnemar_exact, paired_difference, paired_proportion_difference, wilson_interval
-from robustvla.eval.sweep import SweepConfig, profile_sweep_defaults
+from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
 MIXED_COLUMNS = ("pi0", "RobustVLA", "BYOVLA")  # Table 1's labels; the first is the control
@@ -50,17 +50,7 @@ MIXED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "index
 def mixed_episode_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
     """One row per stored episode of the sweep (:data:`MIXED_EPISODE_COLUMNS`): ``policy`` is
     the label, ``perturbations`` the pair the episode drew, ``checkpoint`` the policy version."""
-    from robustvla.eval.harness import episode_outcome, load_episodes  # the harness imports the workers' machinery
-    from robustvla.eval.sweep import build_cells
-
-    by_spec = {spec: label for label, spec in labels.items()}
-    rows = []
-    for cell in build_cells(cfg):
-        for ep in load_episodes(cell, root):
-            rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
-                         **{k: ep.get(k) for k in ("index", "init_state", "seed", "perturbations")}, "outcome": episode_outcome(ep),
-                         "success": episode_outcome(ep) == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
-    return pd.DataFrame(rows, columns=list(MIXED_EPISODE_COLUMNS))
+    return labelled_episode_rows(root, cfg, labels)[list(MIXED_EPISODE_COLUMNS)]
 
 
 def mixed_statistics(eps: pd.DataFrame, control: str = MIXED_COLUMNS[0]) -> pd.DataFrame:

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from robustvla.eval.stats import mcnemar_exact, paired_proportion_difference, wilson_interval
-from robustvla.eval.sweep import SweepConfig, profile_sweep_defaults
+from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
 ROBUST_SWEEP_COLUMNS = ("pi0", "RobustVLA")  # Table 1's labels; the first is the control
@@ -65,19 +65,9 @@ def _name_and_level(spec: str) -> tuple[str, float]:
 def robust_sweep_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
     """One row per stored episode of the sweep (:data:`ROBUST_SWEEP_EPISODE_COLUMNS`):
     ``policy`` is the label, ``perturbation`` the name (``clean`` at level 0)."""
-    from robustvla.eval.harness import episode_outcome, load_episodes  # the harness imports the workers' machinery
-    from robustvla.eval.sweep import build_cells
-
-    by_spec = {spec: label for label, spec in labels.items()}
-    rows = []
-    for cell in build_cells(cfg):
-        name, level = _name_and_level(cell.perturbation)
-        for ep in load_episodes(cell, root):
-            outcome = episode_outcome(ep)
-            rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
-                         "perturbation": name, "level": level, **{k: ep.get(k) for k in ("index", "init_state", "seed")}, "outcome": outcome,
-                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
-    return pd.DataFrame(rows, columns=list(ROBUST_SWEEP_EPISODE_COLUMNS))
+    rows = labelled_episode_rows(root, cfg, labels)
+    names, levels = zip(*map(_name_and_level, rows.perturbation)) if len(rows) else ((), ())
+    return rows.assign(perturbation=list(names), level=list(levels))[list(ROBUST_SWEEP_EPISODE_COLUMNS)]
 
 
 def _with_clean(eps: pd.DataFrame, perturbation: str) -> pd.DataFrame:
@@ -91,10 +81,11 @@ def _pairs(eps: pd.DataFrame, control: str, treated: str) -> pd.DataFrame:
     return eps[eps.policy == control][key + ["success"]].merge(eps[eps.policy == treated][key + ["success"]], on=key, suffixes=("_control", "_treated"))
 
 
-def paired_gains(eps: pd.DataFrame, control: str = ROBUST_SWEEP_COLUMNS[0], treated: str = ROBUST_SWEEP_COLUMNS[1]) -> pd.DataFrame:
+def paired_gains(eps: pd.DataFrame, control: str = ROBUST_SWEEP_COLUMNS[0], treated: str = ROBUST_SWEEP_COLUMNS[1], paper: dict | None = PAPER_GAINS) -> pd.DataFrame:
     """Per (perturbation, level), level 0 being clean: the paired episodes both finished, each
     policy's rate with its Wilson 95% interval (tasks pooled), ``treated - control`` in points
-    with Newcombe's 95% interval, the exact McNemar p, and the paper's gain where it gives one."""
+    with Newcombe's 95% interval, the exact McNemar p, and the paper's gain where ``paper``
+    ({perturbation: {level: points}}, default RobustVLA's over pi0) gives one."""
     rows = []
     for name in [p for p in dict.fromkeys(eps.perturbation) if p != "clean"]:
         pairs = _pairs(_with_clean(eps, name), control, treated)
@@ -106,7 +97,7 @@ def paired_gains(eps: pd.DataFrame, control: str = ROBUST_SWEEP_COLUMNS[0], trea
                 lo, hi = wilson_interval(int(x.sum()), len(x))
                 row.update({f"{who}_rate": x.mean(), f"{who}_low": lo, f"{who}_high": hi})
             row.update(gain=diff["diff"], gain_low=diff["ci_low"], gain_high=diff["ci_high"], mcnemar_p=mcnemar_exact(a, b)["p_value"],
-                       paper_gain=PAPER_GAINS.get(name, {}).get(level, np.nan) / 100)
+                       paper_gain=(paper or {}).get(name, {}).get(level, np.nan) / 100)
             rows.append(row)
     return pd.DataFrame(rows)
 

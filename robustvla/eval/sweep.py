@@ -234,7 +234,26 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "load_sweep_config", "modality_summary", "noise_sweep_config", "profile_env", "profile_sweep_defaults", "results_table", "run_sweep"]
+LABELLED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason")
+
+
+def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
+    """One row per stored episode of the sweep's cells (:data:`LABELLED_EPISODE_COLUMNS`):
+    ``policy`` is the label of its spec in ``labels`` ({label: spec}), ``checkpoint`` the policy
+    version its results are keyed by, ``perturbation`` the cell's spec as written,
+    ``perturbations`` what the episode drew (a mixed cell's pair), ``outcome`` success / failure / error."""
+    by_spec = {spec: label for label, spec in labels.items()}
+    rows = []
+    for cell in build_cells(cfg):
+        for ep in load_episodes(cell, root):
+            outcome = episode_outcome(ep)
+            rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
+                         "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed", "perturbations")}, "outcome": outcome,
+                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
+    return pd.DataFrame(rows, columns=list(LABELLED_EPISODE_COLUMNS))
+
+
+__all__ = ["SweepConfig", "build_cells", "cell_dir", "episode_table", "expand_perturbations", "labelled_episode_rows", "load_sweep_config", "modality_summary", "noise_sweep_config", "profile_env", "profile_sweep_defaults", "results_table", "run_sweep"]
 
 
 def modality_summary(df: pd.DataFrame) -> pd.DataFrame:
