@@ -45,9 +45,11 @@ class Profile:
     episodes_per_cell: int = 50  # episodes per (policy, perturbation, task)
     quickstart_steps: int = 40  # length of the quick-start episode
     eval_max_steps: int | None = None  # None: the suite's LIBERO episode limit
-    levels: tuple[float, ...] = (0.1, 0.25, 0.5, 1.0)  # Fig. 3a noise levels (level 0 = the clean cell)
+    # Fig. 3a noise levels (level 0 = the clean cell): from the paper's action range (pi0 at 52% at
+    # 2.5%, failing at 5%) up to where every modality drives pi0 well below its clean rate
+    levels: tuple[float, ...] = (0.025, 0.05, 0.1, 0.25, 0.5, 1.0)
     sweep_perturbations: tuple[str, ...] = ("action/gaussian", "observation/gaussian", "environment/external_force", "instruction/adversarial")
-    sweep_episodes: int = 10  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
+    sweep_episodes: int = 5  # episodes per (task, perturbation, level) cell of the Fig. 3a sweep
     workers: int = 2
     # episodes each worker steps in lockstep, the policy queried once for all of them (eval.lockstep;
     # above 1 it is part of the cell key: batched products round otherwise than batch 1)

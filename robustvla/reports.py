@@ -51,7 +51,10 @@ NEEDS_SIMULATOR = {"00_quickstart": "records a live episode", "01_perturbations"
 def write_noise_sweep_figure(df: pd.DataFrame, out_dir: Path, profile: str | Profile) -> Path:
     """Fig. 3a (``fig3a_noise_sweep.png``) from a sweep's results table (one row per cell)."""
     prof = get_profile(profile)
-    labels = {p: ("pi0 (ours, CPU)" if p != "expert" else EXPERT_LABEL) for p in dict.fromkeys(df["policy"])}
+    if "label" in df:  # the notebook names each policy (pi0, the other backbones, the expert)
+        labels = dict(zip(df["policy"], df["label"].fillna(df["policy"])))
+    else:
+        labels = {p: ("pi0 (ours, CPU)" if p != "expert" else EXPERT_LABEL) for p in dict.fromkeys(df["policy"])}
     title = f"Success vs noise level: {prof.suite} tasks {list(prof.tasks)}, {int(df['episodes'].max())} episodes per cell, profile {prof.name}"
     path = Path(out_dir) / "fig3a_noise_sweep.png"
     noise_sweep_figure(df, labels=labels, title=title).savefig(path, dpi=120)

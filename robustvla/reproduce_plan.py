@@ -223,6 +223,15 @@ def _backbone_controls(prof: Profile, dataset, base: str | None, runs: list, lab
     return items, specs
 
 
+def _noise_sweep_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Fig. 3a: Table 1's control and the expert on every level, and OpenVLA-style's curve (its baseline and control)."""
+    control_item, control = _finetune_item(prof, dataset, base, runs, "pi0", "baseline", prof.table1_seeds[0])
+    items, specs = _backbone_controls(prof, dataset, base, runs, ("OpenVLA-style",))
+    openvla = specs["OpenVLA-style"]
+    return [control_item, *items, _cells_item("Fig. 3a cells of pi0 and the expert", _sweep(lambda p: noise_sweep_config(prof, p[0]), [control, "expert"])),
+            _cells_item("Fig. 3a cells of OpenVLA-style", _sweep(lambda p: noise_sweep_config(prof, p[0], include_expert=False, episodes=prof.backbone_episodes), [openvla]))]
+
+
 def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
     """Fig. 3c: the backbones' baselines and controls, their 17-row cells, the pi0 / pi0-FAST level cells and the timing."""
     items, specs = _backbone_controls(prof, dataset, base, runs, tuple(BACKBONES))
@@ -255,7 +264,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     plans = {
         "00_quickstart": [Item("one recorded random-action episode", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
         "01_perturbations": [Item("the 17 perturbations on one scene", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
-        "02_noise_sweep": [demos, base_item, _cells_item("Fig. 3a cells", _sweep(lambda p: noise_sweep_config(prof, p[0]), [base, "expert"]))],
+        "02_noise_sweep": [demos, base_item, *_noise_sweep_items(prof, dataset, base, runs)],
         "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]

@@ -54,8 +54,8 @@ def _check_perturbations(out, prof):
 def _check_noise_sweep(out, prof):
     df = pd.read_csv(out / "fig3a_noise_sweep.csv")
     per_policy = len(prof.tasks) * (1 + len(prof.sweep_perturbations) * len(prof.levels))  # clean + each perturbation at each level
-    assert len(df) == 2 * per_policy and set(df.policy) >= {"expert"} and df.policy.nunique() == 2
-    assert (df.episodes_done == prof.sweep_episodes).all()
+    assert len(df) == 3 * per_policy and set(df.label) == {"pi0", "scripted expert (privileged)", "OpenVLA-style"} and df.policy.nunique() == 3
+    assert (df[df.label != "OpenVLA-style"].episodes_done == prof.sweep_episodes).all() and (df[df.label == "OpenVLA-style"].episodes_done == prof.backbone_episodes).all()
     assert (out / "fig3a_noise_sweep.png").stat().st_size > 1000
 
 
