@@ -28,15 +28,7 @@ def demo_config(profile: str | Profile):
 
 def demos(profile: str | Profile, root: str | Path | None = None) -> Path:
     """The profile's dataset folder, generated (inside an MLflow ``demos`` run) when missing."""
-    from robustvla.data.cli_demos import run_demos  # heavy: lerobot and mlflow
-    from robustvla.data.demos import verify_dataset  # heavy: mujoco
-
-    prof = get_profile(profile)
-    path = demos_path(prof, root)
-    if path.exists():
-        verify_dataset(path)
-        return path
-    return run_demos(demo_config(prof), path.parent, profile=prof.name)
+    return _demos_of(profile, demo_config(profile), root)
 
 
 def demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
@@ -106,6 +98,51 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
     return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs).run_id}"
 
 
+def fr5_demo_config(profile: str | Profile):
+    """The FR5 twin's demonstrations (paper section 5.3): ``fr5_demos_per_task`` per task of ``fr5_tasks``."""
+    from robustvla.data import DemoConfig  # heavy: mujoco
+
+    prof = get_profile(profile)
+    return DemoConfig(suite="fr5", tasks=prof.fr5_tasks, episodes=prof.fr5_demos_per_task, **prof.env_kwargs())
+
+
+def fr5_demos(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """The profile's FR5 dataset folder (:func:`fr5_demo_config`), generated when missing."""
+    return _demos_of(profile, fr5_demo_config(profile), root)
+
+
+def fr5_baseline_policy(profile: str | Profile, progress: bool = True) -> str:
+    """``mlflow:<run_id>`` of a multi-task pi0 trained from scratch on the FR5 demos, with the
+    LIBERO baseline's budget and settings (as the paper trains its real-robot pi0 on its own demos)."""
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
+
+    prof = get_profile(profile)
+    import_committed_runs(prof)
+    return f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress).run_id}"
+
+
+def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
+    """The FR5 baseline fine-tuned under Table 1's protocol with ``method`` (``baseline``: the control)."""
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
+
+    prof = get_profile(profile)
+    base = fr5_baseline_policy(prof, progress=progress)
+    return f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress).run_id}"
+
+
+def _demos_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:
+    """The folder of demonstrations ``cfg`` under ``root`` (default ``data_dir()/demos``), generated when missing."""
+    from robustvla.data import data_dir
+    from robustvla.data.cli_demos import run_demos
+    from robustvla.data.demos import verify_dataset
+
+    path = (Path(root) if root is not None else data_dir() / "demos") / cfg.name
+    if path.exists():
+        verify_dataset(path)
+        return path
+    return run_demos(cfg, path.parent, profile=get_profile(profile).name)
+
+
 def heldout_demo_config(profile: str | Profile):
     """Demonstrations no policy trains on: the profile's tasks and settings, another base seed
     (so other placements and start noise), ``heldout_demos_per_task`` episodes per task."""
@@ -115,17 +152,7 @@ def heldout_demo_config(profile: str | Profile):
 
 def heldout_demos(profile: str | Profile, root: str | Path | None = None) -> Path:
     """The profile's held-out demonstration folder (:func:`heldout_demo_config`), generated when missing."""
-    from robustvla.data import data_dir
-    from robustvla.data.cli_demos import run_demos
-    from robustvla.data.demos import verify_dataset
-
-    prof = get_profile(profile)
-    cfg = heldout_demo_config(prof)
-    path = (Path(root) if root is not None else data_dir() / "demos") / cfg.name
-    if path.exists():
-        verify_dataset(path)
-        return path
-    return run_demos(cfg, path.parent, profile=prof.name)
+    return _demos_of(profile, heldout_demo_config(profile), root)
 
 
 def finetune_args(profile: str | Profile, dataset: str | Path, method: str, init_from: str, seed: int = 0, **changes):

@@ -75,6 +75,10 @@ class Profile:
     heldout_demos_per_task: int = 5  # demonstrations no model trains on, for the adversarial loss
     heldout_loss_frames: int = 512  # held-out frames the adversarial loss is averaged over
     backbone_episodes: int = 5  # paired episodes per (task, row) and per (task, level) of 05_backbones and 06_openvla_table
+    # the FR5 twin (13_fr5, paper section 5.3): a pi0 from scratch on its own demos, then Table 1's protocol
+    fr5_tasks: tuple[int, ...] = (0, 1, 2, 3)
+    fr5_demos_per_task: int = 25
+    fr5_trials: int = 10  # paired trials per task per noise modality (and clean)
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -139,6 +143,9 @@ PROFILES: dict[str, Profile] = {
         heldout_demos_per_task=1,
         heldout_loss_frames=16,
         backbone_episodes=1,
+        fr5_tasks=(1,),
+        fr5_demos_per_task=2,
+        fr5_trials=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

@@ -24,7 +24,8 @@ Committed data, per notebook:
 - ``11_inference_speed``: ``inference_speed.json`` (every timed query and episode) ->
   ``inference_speed.md`` and ``fig4b_inference_speed.png``;
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
-  ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``.
+  ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``;
+- ``13_fr5``: ``fr5_episodes.csv`` (one row per trial) and ``fr5_run.json`` -> ``fr5.md`` and ``fig5_fr5.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -269,6 +270,30 @@ def _rebuild_openvla_table(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, OPENVLA_CSV, OPENVLA_RUN, write_openvla_table_report)
 
 
+FR5_CSV, FR5_RUN = "fr5_episodes.csv", "fr5_run.json"
+
+
+def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Fig. 5 (``fig5_fr5.png``) and ``fr5.md`` from one row per FR5 trial, saved beside them."""
+    from robustvla.eval.fr5_eval import FR5_COLUMNS, fr5_markdown, fr5_statistics
+    from robustvla.plots.fr5 import fr5_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, FR5_CSV, FR5_RUN)
+    control = made.get("control", FR5_COLUMNS[0])
+    stats = fr5_statistics(episodes, control)
+    md = out_dir / "fr5.md"
+    md.write_text(fr5_markdown(stats, {**made, "profile": prof.name}, control))
+    fig = out_dir / "fig5_fr5.png"
+    fr5_figure(stats, title=f"FR5 twin: tasks {list(prof.fr5_tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_fr5(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, FR5_CSV, FR5_RUN, write_fr5_report)
+
+
 VERSUS_CSV, VERSUS_RUN = "pi0_vs_byovla_episodes.csv", "pi0_vs_byovla_run.json"
 
 
@@ -316,7 +341,7 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
 
 
 REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
-              "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus}
+              "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus, "13_fr5": _rebuild_fr5}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

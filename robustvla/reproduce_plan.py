@@ -254,6 +254,27 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     return items
 
 
+def _fr5_items(prof: Profile, runs: list) -> list[Item]:
+    """Fig. 5: the FR5 demos, the from-scratch pi0, its control and RobustVLA fine-tunes, and the trials."""
+    from robustvla.eval.fr5_eval import fr5_configs
+
+    cfg = pipeline.fr5_demo_config(prof)
+    path = pipeline.demos_path(prof).parent / cfg.name
+    done = (path / MANIFEST).exists()
+    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks))]
+    base_item, base = _train_item("FR5 pi0 from scratch", pipeline.train_args(prof, path), runs)
+    items.append(base_item)
+    specs = []
+    for label, method in (("FR5 pi0", "baseline"), ("FR5 RobustVLA", "robustvla")):
+        item, spec = _finetune_item(prof, path, base, runs, label, method, prof.table1_seeds[0])
+        items.append(item)
+        specs.append(spec)
+    policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]
+    shapes = fr5_configs(prof, ["expert"])  # one sweep per trial count
+    items += [_cells_item(f"FR5 trials ({c.episodes} per task and row)", _sweep(lambda p, i=i: fr5_configs(prof, p)[i], policies)) for i, c in enumerate(shapes)]
+    return items
+
+
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
@@ -276,6 +297,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     mixed = plans["08_mixed"]
     plans["11_inference_speed"] = [demos, base_item, mixed[2], mixed[3], Item("timing pi0, RobustVLA and BYOVLA(pi0)", "always run", minutes=10)]
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]
+    plans["13_fr5"] = _fr5_items(prof, runs)
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
 

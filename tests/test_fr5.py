@@ -296,3 +296,24 @@ def test_demos_of_the_fr5_suite_round_trip_with_their_colours(tmp_path):
         e.close()
     stored = (ds[0]["observation.images.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
     np.testing.assert_array_equal(stored, live)
+
+
+def test_byovla_segmentation_on_the_twin_finds_clutter_and_never_the_task_objects_or_the_robot():
+    from robustvla import envs
+    from robustvla.envs.fr5.perturbed import wrap_fr5_perturbations
+    from robustvla.envs.segmentation import instance_labels, task_regions
+
+    env = wrap_fr5_perturbations(envs.make("fr5", task=0, resolution=64), ["environment/clutter"])
+    try:
+        env.reset(seed=3)
+        base = env.unwrapped
+        labels, names = instance_labels(env, "image")
+        assert labels.shape == (64, 64) and {"base", "bowl", "plate", "background/world"} <= set(names)
+        regions = {r.name: r for r in task_regions(env, "image")}
+        assert not {"base", "bowl", "plate"} & set(regions)  # the robot and the task's objects are never edited
+        on_table = [n for n in base.clutter_names if base.body_pose(n)[0][2] > M.FLOOR_Z + 0.05]  # placed, not parked on the floor
+        visible = [n for n in on_table if n in names]
+        assert visible and set(visible) <= {n for n, r in regions.items() if r.kind == "object"}  # clutter in view is an object region
+        assert regions["background/world"].kind == "background"
+    finally:
+        env.close()

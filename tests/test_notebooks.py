@@ -175,6 +175,23 @@ def _check_openvla_table(out, prof):
     assert (out / "openvla_table.md").read_text() == report
 
 
+def _check_fr5(out, prof):
+    from robustvla.eval.fr5_eval import FR5_COLUMNS, FR5_MODALITY_ROWS, fr5_row_trials
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "fr5_episodes.csv")
+    assert set(eps.policy) == set(FR5_COLUMNS) and set(eps.suite) == {"fr5"} and set(eps.task) == set(prof.fr5_tasks)
+    per_policy = sum(fr5_row_trials(prof.fr5_trials).values()) * len(prof.fr5_tasks)
+    assert len(eps) == 3 * per_policy and set(eps.modality) == {"clean", *FR5_MODALITY_ROWS}
+    assert "environment/external_force" not in set(eps.perturbation)  # no external force, as in the paper
+    assert (eps.groupby(["perturbation", "task", "index"]).seed.nunique() == 1).all()  # paired
+    report = (out / "fr5.md").read_text()
+    assert "## Per task (successes / trials)" in report and "against pi0" in report and "| instruction | RobustVLA |" in report
+    assert (out / "fig5_fr5.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["13_fr5"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "fr5.md").read_text() == report
+
+
 def _check_pi0_vs_byovla(out, prof):
     from robustvla.reports import rebuild_from_committed
 
@@ -200,7 +217,7 @@ def _check_inference_speed(out, prof):
 
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
           "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
-          "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla}
+          "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla, "13_fr5": _check_fr5}
 
 
 def test_every_notebook_has_its_output_check():

@@ -1,4 +1,5 @@
-"""Which scene instance each pixel of a LIBERO camera shows: the raw robosuite instances.
+"""Which scene instance each pixel of a LIBERO camera shows: the raw robosuite instances (and of
+the FR5 twin's cameras: its root bodies).
 
 robosuite names an *instance* per model of the scene (every LIBERO object and fixture, the
 robot arm, its mount and its gripper) and knows its geoms
@@ -45,14 +46,44 @@ class Region:
 def _libero_base(env):
     base = getattr(env, "unwrapped", env)
     if not hasattr(base, "robosuite_env"):
-        raise ValueError(f"instance segmentation needs a LIBERO env (robustvla.envs.LiberoEnv), got {type(base).__name__}")
+        raise ValueError(f"instance segmentation needs a LIBERO env (robustvla.envs.LiberoEnv) or the FR5 twin (FR5Env), got {type(base).__name__}")
     return base
 
 
+def _fr5_base(env):
+    base = getattr(env, "unwrapped", env)
+    return base if hasattr(base, "render_segmentation") and hasattr(base, "spec_task") else None
+
+
+FR5_ROBOT_ROOT = "base"  # the FR5 twin's arm, tool and gripper hang from this body
+
+
 def robot_instances(env) -> set[str]:
-    """robosuite's instance names of the robot: the arm, its mount and its gripper."""
+    """robosuite's instance names of the robot: the arm, its mount and its gripper (the FR5
+    twin: its root body)."""
+    if _fr5_base(env) is not None:
+        return {FR5_ROBOT_ROOT}
     rs = _libero_base(env).robosuite_env
     return {name for robot in rs.model.mujoco_robots for name in [robot.name] + [m.name for m in robot.models]}
+
+
+def _fr5_instance_labels(base, camera: str) -> tuple[np.ndarray, list[str]]:
+    """The FR5 twin's instances are its root bodies: the robot, each free object (task objects
+    and clutter), and ``background/world`` (the table, the floor, the walls)."""
+    geoms = base.render_segmentation(camera)
+    model = base.model
+    names: list[str] = []
+    index: dict[str, int] = {}
+    lut = np.full(model.ngeom + 1, -1, dtype=np.int64)
+    for g in np.unique(geoms[geoms >= 0]):
+        root = int(model.body_rootid[model.geom_bodyid[g]])
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, root) or f"body{root}"
+        inst = BACKGROUND + name if root == 0 else name
+        if inst not in index:
+            index[inst] = len(names)
+            names.append(inst)
+        lut[g + 1] = index[inst]
+    return lut[geoms + 1], names
 
 
 def instance_labels(env, camera: str = "image") -> tuple[np.ndarray, list[str]]:
@@ -60,6 +91,9 @@ def instance_labels(env, camera: str = "image") -> tuple[np.ndarray, list[str]]:
     (an env camera key, e.g. ``image``) shows, -1 where no geom is seen; ``names`` are
     robosuite's instance names, then the ``background/<root body>`` groups. Rendered at the
     env's resolution from the simulator's current state, in the env's frame orientation."""
+    fr5 = _fr5_base(env)
+    if fr5 is not None:
+        return _fr5_instance_labels(fr5, camera)
     base = _libero_base(env)
     if camera not in CAMERAS:
         raise ValueError(f"unknown camera {camera!r}; valid cameras: {list(CAMERAS)}")
@@ -84,7 +118,11 @@ def instance_labels(env, camera: str = "image") -> tuple[np.ndarray, list[str]]:
 
 
 def objects_of_interest(env) -> list[str]:
-    """The task's objects of interest (BDDL ``:obj_of_interest``), as LIBERO parsed them."""
+    """The task's objects of interest (BDDL ``:obj_of_interest``, as LIBERO parsed them; the FR5
+    twin: its task's objects, e.g. the bowl and the plate)."""
+    fr5 = _fr5_base(env)
+    if fr5 is not None:
+        return [name for name, _, _ in fr5.spec_task.objects]
     return list(_libero_base(env).robosuite_env.obj_of_interest)
 
 

@@ -380,10 +380,27 @@ class FR5Env(SimCameraEnv, gym.Env):
             mujoco.mj_step(self.model, self.data)
         self._arm_ctrl = goal
 
+    def render_segmentation(self, key: str = "image") -> np.ndarray:
+        """Geom id per pixel (-1: no geom) of camera ``key`` at the current state, upright like
+        :meth:`render_cameras` (the segmentation stand-in of BYOVLA reads it)."""
+        if key not in CAMERAS:
+            raise ValueError(f"unknown camera {key!r}; valid cameras: {list(CAMERAS)}")
+        if getattr(self, "_seg_renderer", None) is None:
+            if self._renderer is None:
+                self.render_cameras()  # makes the first renderer, which registers the exit hook that closes both
+            self._seg_renderer = mujoco.Renderer(self.model, self.resolution, self.resolution)
+            self._seg_renderer.enable_segmentation_rendering()
+        mujoco.mj_forward(self.model, self.data)
+        self._seg_renderer.update_scene(self.data, camera=CAMERAS[key])
+        seg = np.array(self._seg_renderer.render())  # (H, W, 2): object id, object type
+        return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1).astype(np.int64)
+
     def close(self):
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for attr in ("_renderer", "_seg_renderer"):
+            r = getattr(self, attr, None)
+            if r is not None:
+                r.close()
+                setattr(self, attr, None)
 
 
 __all__ = ["CAMERAS", "FR5Env", "N_INIT_STATES", "NOOP_ACTION", "POS_SCALE", "ROT_SCALE"]

@@ -1,0 +1,36 @@
+"""Fig. 5: the FR5 twin's success per noise modality and policy, all tasks pooled, with Wilson 95% intervals."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def fr5_figure(stats, title: str | None = None):
+    """Grouped bars from :func:`robustvla.eval.fr5_eval.fr5_statistics` (its ``task == "all"`` rows):
+    one group per modality (clean first), one bar per policy, trials under each group."""
+    import matplotlib.pyplot as plt
+    import seaborn as sns
+
+    pooled = stats[stats.task == "all"]
+    groups = list(dict.fromkeys(pooled.modality))
+    policies = list(dict.fromkeys(pooled.policy))
+    colors = sns.color_palette("colorblind", n_colors=max(3, len(policies)))
+    x = np.arange(len(groups))
+    width = 0.8 / max(1, len(policies))
+    fig, ax = plt.subplots(figsize=(7.0, 3.4))
+    for i, policy in enumerate(policies):
+        rows = pooled[pooled.policy == policy].set_index("modality").reindex(groups)
+        rate, low, high = (100 * rows[c].to_numpy(float) for c in ("rate", "ci_low", "ci_high"))
+        off = x + (i - (len(policies) - 1) / 2) * width
+        ax.bar(off, np.nan_to_num(rate), width=width, color=colors[i], label=policy, alpha=0.85)
+        ax.errorbar(off, rate, yerr=np.clip(np.vstack([rate - low, high - rate]), 0, None), fmt="none", ecolor="black", lw=0.7, capsize=2)
+    trials = pooled[pooled.policy == policies[0]].set_index("modality").reindex(groups).trials
+    ax.set_xticks(x, [f"{g}\n(n={int(n)})" for g, n in zip(groups, trials)])
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 105)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=7)
+    if title:
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    return fig
