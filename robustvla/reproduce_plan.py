@@ -331,6 +331,7 @@ def format_plan(plans: list[NotebookPlan], profile: str) -> str:
         f"\ntotal: {sum(i.demos for i in items):,} demo episodes, {sum(i.steps for i in items):,} training steps and "
         f"{sum(i.episodes for i in items):,} evaluation episodes to compute, {_duration(sum(i.hours for i in items))} on this machine"
         f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
-        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min)"
+        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min; "
+        "a cell two notebooks share, such as Table 1's clean cell of pi0, is counted in each: the episode total is an upper bound)"
     )
     return "\n".join(lines)
