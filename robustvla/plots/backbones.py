@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from robustvla.perturbations import MODALITIES
+from robustvla.plots.bars import finish_rate_axes, rate_bars
 
 
 def backbones_figure(summary, title: str | None = None):
@@ -24,14 +25,6 @@ def backbones_figure(summary, title: str | None = None):
         high = np.array([r["clean_high"], *(r[f"{m}_high"] for m in MODALITIES)], float) * 100
         off = x + (i - (len(summary) - 1) / 2) * width
         label = r["policy"] + ("" if r["comparable"] else " (not comparable)")
-        ax.bar(off, np.nan_to_num(rate), width=width, color=colors[i], hatch="" if r["comparable"] else "//", label=label, alpha=0.85)
-        ax.errorbar(off, rate, yerr=np.clip(np.vstack([rate - low, high - rate]), 0, None), fmt="none", ecolor="black", lw=0.7, capsize=2)
+        rate_bars(ax, off, rate, low, high, width, colors[i], label, hatch="" if r["comparable"] else "//")
     ax.set_xticks(x, groups)
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(0, 105)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7)
-    if title:
-        ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    return fig
+    return finish_rate_axes(fig, ax, title)

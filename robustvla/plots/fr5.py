@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from robustvla.plots.bars import finish_rate_axes, rate_bars
+
 
 def fr5_figure(stats, title: str | None = None):
     """Grouped bars from :func:`robustvla.eval.fr5_eval.fr5_statistics` (its ``task == "all"`` rows):
@@ -22,15 +24,7 @@ def fr5_figure(stats, title: str | None = None):
         rows = pooled[pooled.policy == policy].set_index("modality").reindex(groups)
         rate, low, high = (100 * rows[c].to_numpy(float) for c in ("rate", "ci_low", "ci_high"))
         off = x + (i - (len(policies) - 1) / 2) * width
-        ax.bar(off, np.nan_to_num(rate), width=width, color=colors[i], label=policy, alpha=0.85)
-        ax.errorbar(off, rate, yerr=np.clip(np.vstack([rate - low, high - rate]), 0, None), fmt="none", ecolor="black", lw=0.7, capsize=2)
+        rate_bars(ax, off, rate, low, high, width, colors[i], policy)
     trials = pooled[pooled.policy == policies[0]].set_index("modality").reindex(groups).trials
     ax.set_xticks(x, [f"{g}\n(n={int(n)})" for g, n in zip(groups, trials)])
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(0, 105)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=7)
-    if title:
-        ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    return fig
+    return finish_rate_axes(fig, ax, title)

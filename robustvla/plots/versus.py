@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from robustvla.plots.bars import finish_rate_axes
+
 
 def versus_figure(table, a: str, b: str, title: str | None = None):
     """Grouped bars from a paired table (:func:`robustvla.eval.table1.paired_table_from_episodes`):
@@ -22,11 +24,4 @@ def versus_figure(table, a: str, b: str, title: str | None = None):
         ax.errorbar(x + off, rate, yerr=err, fmt="none", ecolor="black", lw=0.7, capsize=1.5)
     labels = [p.replace("average ", "avg ").split("/")[-1] for p in rows.perturbation]
     ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(0, 105)
-    ax.grid(axis="y", alpha=0.3)
-    ax.legend(fontsize=8)
-    if title:
-        ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    return fig
+    return finish_rate_axes(fig, ax, title, legend_size=8)
