@@ -91,7 +91,7 @@ def test_delta_and_eta_get_nonzero_gradients(policy, batch):
 
 def test_parameter_gradients_come_from_the_final_objective_alone(policy, batch):
     noise, t = _noise(policy)
-    m = get_method("robustvla", ucb_min_pulls=1)
+    m = get_method("robustvla", ucb_min_pulls=1, action_eps_space="normalized")  # no dataset units here
     m.reseed(5)
     policy.zero_grad(set_to_none=True)
     out = m.objective(policy, batch, noise, t)
@@ -224,7 +224,7 @@ def test_raw_action_ball_is_eps_in_env_units_per_dim(policy, batch):
     assert all(0 < float(out[f"out_abs_delta_raw_{d}"]) <= 0.03 + 1e-6 for d in range(7))
     policy.zero_grad(set_to_none=True)
     # the normalised ball: the raw |delta| of a dim is 0.03 / units_d, large where sigma_d is large
-    n = get_method("robustvla", use_in=False)
+    n = get_method("robustvla", use_in=False, action_eps_space="normalized")
     n.set_action_units(units)
     n.reseed(0)
     out_n = n.objective(policy, batch, noise, t)
@@ -308,7 +308,7 @@ def test_same_seed_same_curve_for_robustvla_and_arm_gaps_leave_it_unchanged(fake
     gap_axes = fig.axes[2]
     assert sorted(line.get_label() for line in gap_axes.get_lines() if not line.get_label().startswith("_")) == sorted(a.split("/")[-1] for a in DEFAULT_ARMS)
     params = client.get_run(r1.run_id).data.params
-    for name, value in {"ucb_window_over": "visits", "ucb_zscore": "at_select", "ucb_std_floor": "0.001", "action_eps_space": "normalized"}.items():
+    for name, value in {"ucb_window_over": "visits", "ucb_zscore": "at_select", "ucb_std_floor": "0.001", "action_eps_space": "raw"}.items():
         assert params[f"method.{name}"] == value
 
 

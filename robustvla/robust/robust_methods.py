@@ -333,14 +333,20 @@ class RobustObjective(ArmMethod):
     switch the terms, ``arm_selection`` is "ucb" or "uniform". ``action_eps_space``: the units of
     ``eps_out``/``alpha_out``: "normalized" (the policy's normalised action space, the same ball on
     every dim) or "raw" (the env's action units per dim, i.e. ``eps / sigma_d`` in the normalised
-    space under MEAN_STD; needs :meth:`set_action_units`; a dim constant in the data gets no ball)."""
+    space under MEAN_STD; needs :meth:`set_action_units`; a dim constant in the data gets no ball).
+
+    The default is "raw", decided before any evaluation (``reports/cpu/action_eps_space.md``): the
+    paper's eps 0.03 is its action-bias magnitude in env units, its image eps (8/255) is in raw
+    pixel units, and in a 500-step run the normalised ball moved the arm by 0.0014-0.012 env units
+    (L_out 15% above L_clean) where the raw one moved every dim by about 0.025 (L_out twice L_clean).
+    "normalized" is the eps ablation's other model."""
 
     lambda_out: float = 1.0
     lambda_in: float = 1.0
     eps_out: float = 0.03
     alpha_out: float = 0.01
     steps_out: int = 3
-    action_eps_space: str = "normalized"
+    action_eps_space: str = "raw"
     eps_in: float = 8 / 255
     alpha_in: float = 2 / 255
     steps_in: int = 3
