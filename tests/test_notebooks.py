@@ -12,16 +12,11 @@ from robustvla.notebooks import list_notebooks, run_notebook
 from robustvla.profiles import get_profile
 from robustvla.track.rerun_rec import verify_rrd
 
-pytestmark = pytest.mark.slow
+# slow; and one xdist worker runs them in order: later notebooks use the runs earlier ones made.
+# (Two groups on two workers were tried: two notebook kernels at once oversubscribe the two cores,
+# since each kernel trains and evaluates with its own threads and workers, and ran slower.)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("notebooks")]
 NOTEBOOKS = list_notebooks()
-# Under xdist each group runs in order on one worker (later notebooks use the runs earlier ones
-# made, through the worker's store); two groups of about equal time keep both cores busy.
-FIRST_GROUP = ("00_quickstart", "01_perturbations", "02_noise_sweep", "03_training_dynamics", "04_table1", "12_pi0_vs_byovla")
-
-
-def _grouped(notebook):
-    group = "notebooks-a" if notebook.stem in FIRST_GROUP else "notebooks-b"
-    return pytest.param(notebook, id=notebook.stem, marks=pytest.mark.xdist_group(group))
 
 
 def test_notebooks_exist_with_parameters_cell():
@@ -249,7 +244,7 @@ def notebooks_store(tmp_path_factory):
     mlflow.set_tracking_uri(before or "")
 
 
-@pytest.mark.parametrize("notebook", [_grouped(nb) for nb in NOTEBOOKS])
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_store):
     """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"
