@@ -17,7 +17,9 @@ env per worker) against the cpu profile's (the lean loop, ``envs_per_worker`` ep
 lockstep, one batched query). Both keep MSAA on, the default. Episodes have the same seeds and
 init states on both paths; they run to ``--steps`` (the policy is untrained)::
 
-    .venv/bin/python benchmarks/eval_throughput.py --paths [--cell-episodes 4] [--steps 150]
+    .venv/bin/python benchmarks/eval_throughput.py --paths [--cell-episodes 4] [--steps 150] [--envs-per-worker 4 5 10]
+
+``--envs-per-worker`` measures the new path at each block size given, in the same run.
 """
 
 from __future__ import annotations
@@ -63,6 +65,8 @@ def main() -> None:
     ap.add_argument("--cells", type=int, default=4, help="cells in the pool comparison (0: skip it)")
     ap.add_argument("--cell-episodes", type=int, default=2)
     ap.add_argument("--paths", action="store_true", help="compare the previous and the new evaluation path on Table 1's cell mix (only)")
+    ap.add_argument("--envs-per-worker", type=int, nargs="+", default=None, metavar="N",
+                    help="with --paths: the new path at each of these lockstep block sizes (default: the cpu profile's)")
     args = ap.parse_args()
     if args.paths:
         compare_paths(args)
@@ -126,27 +130,30 @@ def compare_paths(args) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="rvla-evalpaths-"))
     ckpt = make_checkpoint(tmp / "ckpt", args.size, args.resolution)
     new = EnvSettings(**{**profile_env("cpu"), "resolution": args.resolution, "max_steps": args.steps})
-    paths = {"previous (robosuite loop, 1 env/worker)": dataclasses.replace(new, physics="robosuite", envs_per_worker=1), f"new (lean loop, {new.envs_per_worker} envs/worker in lockstep)": new}
+    paths = {"previous (robosuite loop, 1 env/worker)": dataclasses.replace(new, physics="robosuite", envs_per_worker=1)}
+    for n in args.envs_per_worker or [new.envs_per_worker]:
+        paths[f"new (lean loop, {n} envs/worker in lockstep)"] = dataclasses.replace(new, envs_per_worker=n)
     rows = ["clean", *names()]
     workers = 2
     print(f"{args.suite} task {args.task}: Table 1's {len(rows)} rows x {args.cell_episodes} episodes, {args.steps}-step episodes, {args.size} pi0 (untrained), "
           f"{args.resolution} px, lite + fast visuals, MSAA on, {workers} workers (one pool per path); {platform.machine()}, {__import__('os').cpu_count()} CPUs")
     results = {}
-    for label, env in paths.items():
+    for i, (label, env) in enumerate(paths.items()):
         cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, p, episodes=args.cell_episodes, base_seed=0, env=env) for p in rows]
         t0 = time.perf_counter()
-        run_cells(cells, tmp / label.split()[0], workers=workers, log_mlflow=False, progress=False)
+        run_cells(cells, tmp / f"path{i}", workers=workers, log_mlflow=False, progress=False)
         wall = time.perf_counter() - t0
-        eps = [e for c in cells for e in load_episodes(c, tmp / label.split()[0])]
+        eps = [e for c in cells for e in load_episodes(c, tmp / f"path{i}")]
         errors = [e for e in eps if e["outcome"] == "error"]
         steps = sum(e["length"] for e in eps)
         results[label] = (wall, eps)
         print(f"{label:>45}: {len(eps)} episodes ({len(errors)} errors), {steps} env steps in {wall:.1f} s wall -> "
               f"{3600 * len(eps) / (wall * workers):.1f} episodes per core-hour, {steps / wall:.1f} env steps/s")
-    (w_old, e_old), (w_new, e_new) = results.values()
-    same = sum((a["seed"], a["init_state"], a["length"]) == (b["seed"], b["init_state"], b["length"]) for a, b in zip(e_old, e_new, strict=True))
-    print(f"episodes per core-hour, new / previous: {(len(e_new) / w_new) / (len(e_old) / w_old):.2f}x; "
-          f"{same}/{len(e_old)} episodes with the same seed, init state and length on both paths")
+    (w_old, e_old), *news = results.values()
+    for label, (w_new, e_new) in zip(list(results)[1:], news, strict=True):
+        same = sum((a["seed"], a["init_state"], a["length"]) == (b["seed"], b["init_state"], b["length"]) for a, b in zip(e_old, e_new, strict=True))
+        print(f"episodes per core-hour, {label} / previous: {(len(e_new) / w_new) / (len(e_old) / w_old):.2f}x; "
+              f"{same}/{len(e_old)} episodes with the same seed, init state and length on both paths")
 
 
 if __name__ == "__main__":
