@@ -124,6 +124,25 @@ def _visual_faces(model) -> int:
 # ---------------------------------------------------------------------------- unit tests
 
 
+def test_a_mesh_files_digest_is_hashed_once_per_machine_and_again_when_it_changes(cache, tmp_path, monkeypatch):
+    src = tmp_path / "mesh.obj"
+    src.write_bytes(b"v 0 0 0\n" * 1000)
+    first = fv._digest_cached(src)
+    assert first == fv._file_digest(src)
+    monkeypatch.setattr(fv, "_DIGESTS", {})  # a fresh process: only the on-disk index remembers
+    monkeypatch.setattr(fv, "_file_digest", lambda p: pytest.fail("hashed again"))
+    assert fv._digest_cached(src) == first
+    monkeypatch.undo()
+    monkeypatch.setenv("ROBUSTVLA_CACHE", str(cache))
+    monkeypatch.setattr(fv, "_DIGESTS", {})
+    src.write_bytes(b"v 1 1 1\n" * 1001)  # new content, size and mtime: a new key
+    assert fv._digest_cached(src) == fv._file_digest(src) != first
+    (entry,) = [p for p in fv._digest_index().iterdir() if fv._digest_cached(src) in p.read_text()]
+    entry.write_text("torn")  # a damaged entry is hashed again, not trusted
+    monkeypatch.setattr(fv, "_DIGESTS", {})
+    assert fv._digest_cached(src) == fv._file_digest(src)
+
+
 def test_cache_is_keyed_by_the_version():
     # decimated meshes of another version are never read back
     assert fv.FAST_VISUALS_VERSION in str(fv.cache_dir())

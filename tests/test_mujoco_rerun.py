@@ -15,7 +15,7 @@ from robustvla.eval.harness import policy_version, run_cells
 from robustvla.eval.rollout import RandomPolicy, rollout
 from robustvla.eval.specs import Cell, EnvSettings
 from robustvla.track import MujocoScene, Recording
-from robustvla.track.mujoco_rerun import geom_archetype, model_and_data, visible_geoms
+from robustvla.track.mujoco_rerun import TEXTURE_SAMPLES, geom_archetype, geom_colours, model_and_data, visible_geoms
 from robustvla.track.replay import replay_episode
 from robustvla.track.rerun_rec import verify_rrd
 
@@ -54,6 +54,32 @@ def temporal_translations(rrd, entity: str) -> np.ndarray:
             if "Transform3D:translation" in batch.schema.names:
                 rows += [np.asarray(v).reshape(3) for v in batch.column("Transform3D:translation").to_pylist() if v is not None]
     return np.array(rows)
+
+
+TEXTURED_XML = """
+<mujoco>
+  <asset>
+    <texture name="small" type="2d" builtin="checker" rgb1="1 0 0" rgb2="0 0 1" width="{small}" height="{small}"/>
+    <texture name="big" type="2d" builtin="checker" rgb1="1 1 0" rgb2="0 0 0" width="{big}" height="{big}"/>
+    <material name="small" texture="small" rgba="1 1 1 0.5"/>
+    <material name="big" texture="big"/>
+  </asset>
+  <worldbody>
+    <geom name="plain" type="box" size="0.1 0.1 0.1" material="small" rgba="0 1 0 1"/>
+    <geom name="small" type="box" size="0.1 0.1 0.1" material="small"/>
+    <geom name="big" type="box" size="0.1 0.1 0.1" material="big"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_a_textured_geom_takes_its_texture_mean_times_its_material_colour():
+    big = 4 * int(TEXTURE_SAMPLES ** 0.5)  # 16x the texels averaged: the strided sample
+    model = mujoco.MjModel.from_xml_string(TEXTURED_XML.format(small=16, big=big))
+    colours = geom_colours(model, range(model.ngeom))
+    np.testing.assert_allclose(colours[model.geom("plain").id], [0, 1, 0, 1])  # its own rgba overrides the material
+    np.testing.assert_allclose(colours[model.geom("small").id], [0.5, 0, 0.5, 0.5], atol=1e-6)  # every texel averaged
+    np.testing.assert_allclose(colours[model.geom("big").id], [0.5, 0.5, 0, 1], atol=0.01)
 
 
 def test_shapes_of_a_model_and_only_what_the_renderer_draws(tmp_path):

@@ -260,12 +260,32 @@ def _file_digest(path: Path) -> str:
 _DIGESTS: dict[tuple[str, int, int], str] = {}
 
 
+def _digest_index() -> Path:
+    """Folder of the digests of mesh files already hashed on this machine, one small file per
+    (path, size, mtime): hashing LIBERO's mesh files (hundreds of MB) took about 20 s in every
+    fresh process that built a scene."""
+    return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla") / "fast_visuals" / "digests"
+
+
 def _digest_cached(path: Path) -> str:
+    """sha256 of ``path``'s content, remembered per (path, size, mtime) in this process and on disk."""
     st = path.stat()
-    key = (str(path), st.st_size, st.st_mtime_ns)
-    if key not in _DIGESTS:
-        _DIGESTS[key] = _file_digest(path)
-    return _DIGESTS[key]
+    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
+    entry = _digest_index() / f"{hashlib.sha256(repr(key).encode()).hexdigest()[:32]}.sha256"
+    try:
+        digest = entry.read_text().strip()
+    except OSError:
+        digest = ""
+    if len(digest) != 64:  # missing, or a torn write: hash it again
+        digest = _file_digest(path)
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        tmp = entry.with_name(f".{entry.name}.{os.getpid()}")
+        tmp.write_text(digest + "\n")
+        os.replace(tmp, entry)  # whole or not at all: processes racing write the same content
+    _DIGESTS[key] = digest
+    return digest
 
 
 def _compiles(path: Path) -> bool:

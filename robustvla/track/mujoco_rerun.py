@@ -89,7 +89,8 @@ def visible_geoms(model: mujoco.MjModel, data: mujoco.MjData, option: mujoco.Mjv
     cam = mujoco.MjvCamera()
     mujoco.mjv_updateScene(model, data, opt, None, cam, int(mujoco.mjtCatBit.mjCAT_STATIC | mujoco.mjtCatBit.mjCAT_DYNAMIC), scn)
     ids = {int(g.objid) for g in scn.geoms[: scn.ngeom] if g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM)}
-    return sorted(i for i in ids if _rgba(model, i)[3] > 0)
+    colours = geom_colours(model, ids)
+    return sorted(i for i in ids if colours[i][3] > 0)
 
 
 def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int, prefix: str) -> str:
@@ -102,17 +103,25 @@ def _quat_xyzw(wxyz) -> np.ndarray:
     return np.array([x, y, z, w], np.float32)
 
 
+TEXTURE_SAMPLES = 1 << 16  # texels averaged per texture: a 2048 x 2048 floor has 4M, and its mean colour needs far fewer
+
+
 def _texture_mean(model: mujoco.MjModel, tex: int) -> np.ndarray:
+    """The mean colour of texture ``tex`` (rgba, alpha 1), over an evenly strided sample of at
+    most ``TEXTURE_SAMPLES`` texels."""
     adr, n = int(model.tex_adr[tex]), int(model.tex_nchannel[tex])
-    size = int(model.tex_width[tex]) * int(model.tex_height[tex]) * n
-    pix = np.asarray(model.tex_data[adr : adr + size], np.float32).reshape(-1, n)
-    rgb = pix[:, :3].mean(axis=0) / 255.0 if n >= 3 else np.repeat(pix.mean() / 255.0, 3)
+    texels = int(model.tex_width[tex]) * int(model.tex_height[tex])
+    stride = max(1, texels // TEXTURE_SAMPLES)
+    stride += stride % 2 == 0 and stride > 1  # odd: no aliasing with a pattern of even period (checkers, stripes)
+    pix = np.asarray(model.tex_data[adr : adr + texels * n]).reshape(-1, n)[::stride]
+    rgb = pix[:, :3].mean(axis=0, dtype=np.float64) / 255.0 if n >= 3 else np.repeat(pix.mean(dtype=np.float64) / 255.0, 3)
     return np.concatenate([rgb, [1.0]]).astype(np.float32)
 
 
-def _rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
+def _rgba(model: mujoco.MjModel, g: int, texture_means: dict[int, np.ndarray]) -> np.ndarray:
     """The geom's colour as the renderer picks it: its own rgba unless it is the default and it
-    has a material (whose texture, if any, contributes its mean colour)."""
+    has a material (whose texture, if any, contributes its mean colour; ``texture_means`` caches
+    them by texture id)."""
     rgba = np.array(model.geom_rgba[g], np.float32)
     mat = int(model.geom_matid[g])
     if mat < 0 or not np.allclose(rgba, DEFAULT_GEOM_RGBA):
@@ -121,8 +130,16 @@ def _rgba(model: mujoco.MjModel, g: int) -> np.ndarray:
     texids = np.atleast_1d(model.mat_texid[mat])
     tex = int(texids[TEXROLE_RGB]) if texids.size > TEXROLE_RGB else int(texids[0])
     if tex >= 0:
-        rgba = rgba * _texture_mean(model, tex)
+        if tex not in texture_means:
+            texture_means[tex] = _texture_mean(model, tex)
+        rgba = rgba * texture_means[tex]
     return rgba
+
+
+def geom_colours(model: mujoco.MjModel, geoms) -> dict[int, np.ndarray]:
+    """{geom id: its rgba as the renderer picks it} for ``geoms``, each texture's mean computed once."""
+    texture_means: dict[int, np.ndarray] = {}
+    return {int(g): _rgba(model, int(g), texture_means) for g in geoms}
 
 
 def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -171,6 +188,7 @@ class MujocoScene:
                  option: mujoco.MjvOption | None = None, cameras: bool = True):
         self.stream, self.model, self.root, self.cameras = stream, model, root.rstrip("/"), bool(cameras)
         self.geoms = visible_geoms(model, data, option)
+        self.colours = geom_colours(model, self.geoms)
         bodies = sorted({int(model.geom_bodyid[g]) for g in self.geoms})
         self.body_paths = {b: f"{self.root}/{_name(model, mujoco.mjtObj.mjOBJ_BODY, b, 'body')}" for b in bodies}
         # a body welded to the world and not a mocap body never moves during an episode
@@ -182,7 +200,7 @@ class MujocoScene:
         """Every visible geom's shape and pose in its body, the static bodies' poses and the cameras (all static)."""
         m, log = self.model, self.stream.log
         for g in self.geoms:
-            arch = geom_archetype(m, g, _rgba(m, g))
+            arch = geom_archetype(m, g, self.colours[g])
             if arch is None:
                 continue
             path = f"{self.body_paths[int(m.geom_bodyid[g])]}/{_name(m, mujoco.mjtObj.mjOBJ_GEOM, g, 'geom')}"
