@@ -117,6 +117,24 @@ def main() -> None:
               f"one pool {one_pool:.1f} s ({n} episodes each); one pool is {per_cell / one_pool:.2f}x faster")
 
 
+def cpu_seconds() -> float:
+    """User + system CPU seconds of this process and its finished (joined) children: the core time
+    a path used, which, unlike wall time, does not count what a busy hypervisor steals."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) ticks of all CPUs so far, from /proc/stat ((0, 0) where there is none)."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    except OSError:
+        return 0, 0
+    return fields[7], sum(fields)
+
+
 def compare_paths(args) -> None:
     """Table 1's cell mix through the previous and the new path, episodes per core-hour."""
     import dataclasses
@@ -140,19 +158,22 @@ def compare_paths(args) -> None:
     results = {}
     for i, (label, env) in enumerate(paths.items()):
         cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, p, episodes=args.cell_episodes, base_seed=0, env=env) for p in rows]
-        t0 = time.perf_counter()
+        t0, c0, (st0, tot0) = time.perf_counter(), cpu_seconds(), cpu_ticks()
         run_cells(cells, tmp / f"path{i}", workers=workers, log_mlflow=False, progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu, (st1, tot1) = time.perf_counter() - t0, cpu_seconds() - c0, cpu_ticks()
         eps = [e for c in cells for e in load_episodes(c, tmp / f"path{i}")]
         errors = [e for e in eps if e["outcome"] == "error"]
         steps = sum(e["length"] for e in eps)
-        results[label] = (wall, eps)
+        results[label] = (wall, cpu, eps)
+        steal = (st1 - st0) / max(tot1 - tot0, 1)
         print(f"{label:>45}: {len(eps)} episodes ({len(errors)} errors), {steps} env steps in {wall:.1f} s wall -> "
-              f"{3600 * len(eps) / (wall * workers):.1f} episodes per core-hour, {steps / wall:.1f} env steps/s")
-    (w_old, e_old), *news = results.values()
-    for label, (w_new, e_new) in zip(list(results)[1:], news, strict=True):
+              f"{3600 * len(eps) / (wall * workers):.1f} episodes per core-hour of wall time; {cpu:.1f} CPU s -> "
+              f"{3600 * len(eps) / cpu:.1f} per CPU-hour; {steps / wall:.1f} env steps/s; hypervisor steal {100 * steal:.0f}% of CPU time")
+    (w_old, c_old, e_old), *news = results.values()
+    for label, (w_new, c_new, e_new) in zip(list(results)[1:], news, strict=True):
         same = sum((a["seed"], a["init_state"], a["length"]) == (b["seed"], b["init_state"], b["length"]) for a, b in zip(e_old, e_new, strict=True))
-        print(f"episodes per core-hour, {label} / previous: {(len(e_new) / w_new) / (len(e_old) / w_old):.2f}x; "
+        print(f"episodes per core-hour, {label} / previous: {(len(e_new) / w_new) / (len(e_old) / w_old):.2f}x by wall time, "
+              f"{(len(e_new) / c_new) / (len(e_old) / c_old):.2f}x by CPU time; "
               f"{same}/{len(e_old)} episodes with the same seed, init state and length on both paths")
 
 
