@@ -129,11 +129,11 @@ def test_a_mesh_files_digest_is_hashed_once_per_machine_and_again_when_it_change
     src.write_bytes(b"v 0 0 0\n" * 1000)
     first = fv._digest_cached(src)
     assert first == fv._file_digest(src)
+    file_digest = fv._file_digest
     monkeypatch.setattr(fv, "_DIGESTS", {})  # a fresh process: only the on-disk index remembers
     monkeypatch.setattr(fv, "_file_digest", lambda p: pytest.fail("hashed again"))
     assert fv._digest_cached(src) == first
-    monkeypatch.undo()
-    monkeypatch.setenv("ROBUSTVLA_CACHE", str(cache))
+    monkeypatch.setattr(fv, "_file_digest", file_digest)
     monkeypatch.setattr(fv, "_DIGESTS", {})
     src.write_bytes(b"v 1 1 1\n" * 1001)  # new content, size and mtime: a new key
     assert fv._digest_cached(src) == fv._file_digest(src) != first

@@ -80,10 +80,14 @@ def settings(ratio: float = TARGET_RATIO, min_faces: int = MIN_FACES) -> dict:
     return {"version": FAST_VISUALS_VERSION, "target_ratio": float(ratio), "min_faces": int(min_faces), "min_keep": MIN_KEEP}
 
 
+def _cache_root() -> Path:
+    """``$ROBUSTVLA_CACHE/fast_visuals`` (default ``~/.cache/robustvla``), read at each call so tests can move it."""
+    return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla") / "fast_visuals"
+
+
 def cache_dir(ratio: float = TARGET_RATIO, min_faces: int = MIN_FACES) -> Path:
     """Folder of the decimated copies for this version, ratio and face threshold."""
-    root = Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla")
-    return root / "fast_visuals" / f"{FAST_VISUALS_VERSION}-r{ratio:g}-m{int(min_faces)}"
+    return _cache_root() / f"{FAST_VISUALS_VERSION}-r{ratio:g}-m{int(min_faces)}"
 
 
 # ---------------------------------------------------------------------------- mesh files
@@ -264,7 +268,7 @@ def _digest_index() -> Path:
     """Folder of the digests of mesh files already hashed on this machine, one small file per
     (path, size, mtime): hashing LIBERO's mesh files (hundreds of MB) took about 20 s in every
     fresh process that built a scene."""
-    return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla") / "fast_visuals" / "digests"
+    return _cache_root() / "digests"
 
 
 def _digest_cached(path: Path) -> str:

@@ -84,13 +84,18 @@ def scene_blueprint(eye: tuple[np.ndarray, np.ndarray] | None = None, root: str 
 def visible_geoms(model: mujoco.MjModel, data: mujoco.MjData, option: mujoco.MjvOption | None = None) -> list[int]:
     """Ids of the geoms ``mjv_updateScene`` draws under ``option`` (MuJoCo's defaults: groups
     0-2), in id order; geoms with zero alpha are left out."""
+    return list(_visible_geom_colours(model, data, option))
+
+
+def _visible_geom_colours(model: mujoco.MjModel, data: mujoco.MjData, option: mujoco.MjvOption | None) -> dict[int, np.ndarray]:
+    """{geom id: rgba} of :func:`visible_geoms`, in id order."""
     opt = option if option is not None else mujoco.MjvOption()
     scn = mujoco.MjvScene(model, maxgeom=max(model.ngeom, 1) + 1000)
     cam = mujoco.MjvCamera()
     mujoco.mjv_updateScene(model, data, opt, None, cam, int(mujoco.mjtCatBit.mjCAT_STATIC | mujoco.mjtCatBit.mjCAT_DYNAMIC), scn)
     ids = {int(g.objid) for g in scn.geoms[: scn.ngeom] if g.objtype == int(mujoco.mjtObj.mjOBJ_GEOM)}
-    colours = geom_colours(model, ids)
-    return sorted(i for i in ids if colours[i][3] > 0)
+    colours = geom_colours(model, sorted(ids))
+    return {g: c for g, c in colours.items() if c[3] > 0}
 
 
 def _name(model: mujoco.MjModel, obj: mujoco.mjtObj, i: int, prefix: str) -> str:
@@ -187,8 +192,8 @@ class MujocoScene:
     def __init__(self, stream: rr.RecordingStream, model: mujoco.MjModel, data: mujoco.MjData, root: str = "world/scene",
                  option: mujoco.MjvOption | None = None, cameras: bool = True):
         self.stream, self.model, self.root, self.cameras = stream, model, root.rstrip("/"), bool(cameras)
-        self.geoms = visible_geoms(model, data, option)
-        self.colours = geom_colours(model, self.geoms)
+        self.colours = _visible_geom_colours(model, data, option)
+        self.geoms = list(self.colours)
         bodies = sorted({int(model.geom_bodyid[g]) for g in self.geoms})
         self.body_paths = {b: f"{self.root}/{_name(model, mujoco.mjtObj.mjOBJ_BODY, b, 'body')}" for b in bodies}
         # a body welded to the world and not a mocap body never moves during an episode
