@@ -13,6 +13,7 @@ os.environ.setdefault("RERUN_ANALYTICS", "0")
 # Scratch locations the test command sets (scripts/run_tests); under pytest-xdist each worker
 # gets its own below them, so that two workers never write one sqlite store or one dataset.
 SCRATCH_VARS = ("MLFLOW_TRACKING_URI", "ROBUSTVLA_TEST_OUT", "ROBUSTVLA_DATA", "ROBUSTVLA_RESULTS")
+WORKER_THREADS = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # per xdist worker and its children
 
 
 def worker_scratch(environ: dict, worker: str) -> dict:
@@ -37,9 +38,14 @@ def pytest_configure(config):
     worker = os.environ.get("PYTEST_XDIST_WORKER")
     if worker:
         os.environ.update(worker_scratch(os.environ, worker))
+        # One core per worker, for this process and every process it starts (notebook kernels,
+        # training subprocesses): a kernel that trains with torch's default of one thread per core
+        # while the other worker runs oversubscribes the cores, and its steps ran 6x slower
+        # (reports/cpu/benchmarks.md, "CI time").
+        os.environ.update(WORKER_THREADS)
         import torch
 
-        torch.set_num_threads(1)  # one core per worker
+        torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")

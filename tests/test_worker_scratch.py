@@ -18,3 +18,18 @@ def test_each_worker_gets_its_own_store_and_folders(tmp_path):
 
 def test_a_server_store_is_left_as_it_is():
     assert worker_scratch({"MLFLOW_TRACKING_URI": "http://localhost:5000"}, "gw0") == {}
+
+
+def test_processes_a_worker_starts_use_one_torch_thread():
+    """A notebook kernel inherits the worker's environment: with torch's default (a thread per
+    core) it oversubscribed the two cores while the other worker ran."""
+    import os
+    import subprocess
+    import sys
+
+    import pytest
+
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        pytest.skip("only xdist workers cap their children's threads; one process keeps torch's default")
+    out = subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "1"
