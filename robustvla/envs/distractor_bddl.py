@@ -22,10 +22,15 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from robustvla.envs.libero_env import get_suite
-from robustvla.envs.libero_setup import CACHE_DIR, ensure_libero
+from robustvla.envs.libero_setup import cache_root, ensure_libero
 
-#: where generated BDDL files (tasks with distractors) are written
-BDDL_CACHE = CACHE_DIR / "bddl_distractors"
+
+
+def bddl_cache_dir() -> Path:
+    """Where generated BDDL files (tasks with distractors) are written: ``<package cache>/bddl_distractors``."""
+    return cache_root() / "bddl_distractors"
+
+
 #: categories too large to sit with two others within 15 cm of an object (measured collision
 #: footprints: basket 17 x 16 cm, frying pan 36 x 20 cm, wooden tray 30 x 17 cm, plate ~20 cm)
 LARGE_CATEGORIES = frozenset({"basket", "chefmate_8_frypan", "wooden_tray", "plate"})
@@ -99,7 +104,7 @@ def write_distractor_bddl(bddl_file: str | os.PathLike, categories: Sequence[str
     lines = "".join(f"    {distractor_name(c)} - {c}\n" for c in categories)
     body = text[:end].rstrip() + "\n" + lines + "  " + text[end:]
     digest = hashlib.sha1(body.encode()).hexdigest()[:12]
-    out_dir = Path(cache_dir) if cache_dir is not None else BDDL_CACHE
+    out_dir = Path(cache_dir) if cache_dir is not None else bddl_cache_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     out = out_dir / f"{Path(bddl_file).stem[:80]}__{digest}.bddl"
     if not out.exists():
@@ -119,5 +124,5 @@ def task_bddl(suite: str, task: int) -> str:
     return os.path.join(get_libero_path("bddl_files"), t.problem_folder, t.bddl_file)
 
 
-__all__ = ["BDDL_CACHE", "LARGE_CATEGORIES", "distractor_candidates", "distractor_name", "scene_categories",
+__all__ = ["bddl_cache_dir", "LARGE_CATEGORIES", "distractor_candidates", "distractor_name", "scene_categories",
            "task_bddl", "write_distractor_bddl"]

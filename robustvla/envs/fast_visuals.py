@@ -81,8 +81,10 @@ def settings(ratio: float = TARGET_RATIO, min_faces: int = MIN_FACES) -> dict:
 
 
 def _cache_root() -> Path:
-    """``$ROBUSTVLA_CACHE/fast_visuals`` (default ``~/.cache/robustvla``), read at each call so tests can move it."""
-    return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla") / "fast_visuals"
+    """``<package cache>/fast_visuals`` (:func:`robustvla.envs.libero_setup.cache_root`)."""
+    from robustvla.envs.libero_setup import cache_root
+
+    return cache_root() / "fast_visuals"
 
 
 def cache_dir(ratio: float = TARGET_RATIO, min_faces: int = MIN_FACES) -> Path:

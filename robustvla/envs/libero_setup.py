@@ -18,7 +18,13 @@ from pathlib import Path
 
 import yaml
 
-CACHE_DIR = Path(os.environ.get("ROBUSTVLA_CACHE", Path.home() / ".cache" / "robustvla"))
+
+
+def cache_root() -> Path:
+    """``$ROBUSTVLA_CACHE`` (default ``~/.cache/robustvla``): every cache of the package lives
+    under it (LIBERO's config, fast visuals, distractor BDDLs). Read at each call, so that a test
+    or a user who moves it after import is followed everywhere at once."""
+    return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla")
 
 
 def set_render_backend() -> str:
@@ -64,12 +70,12 @@ def ensure_libero() -> Path:
     """Prepare config, assets and rendering; returns the LIBERO benchmark root. Idempotent."""
     set_render_backend()
     benchmark_root = _package_dir("libero") / "libero"
-    config_dir = Path(os.environ.setdefault("LIBERO_CONFIG_PATH", str(CACHE_DIR / "libero")))
+    config_dir = Path(os.environ.setdefault("LIBERO_CONFIG_PATH", str(cache_root() / "libero")))
     config = {
         "benchmark_root": str(benchmark_root),
         "bddl_files": str(benchmark_root / "bddl_files"),
         "init_states": str(benchmark_root / "init_files"),
-        "datasets": str(CACHE_DIR / "libero_datasets"),
+        "datasets": str(cache_root() / "libero_datasets"),
         "assets": str(assets_dir()),
     }
     config_file = config_dir / "config.yaml"
