@@ -274,9 +274,11 @@ def _digest_index() -> Path:
 
 
 def _digest_cached(path: Path) -> str:
-    """sha256 of ``path``'s content, remembered per (path, size, mtime) in this process and on disk."""
+    """sha256 of ``path``'s content, remembered per (path, size, mtime) in this process and on disk.
+    The path is made absolute without resolving links: ``resolve`` costs a filesystem call per path
+    component, and each scene looks up over a hundred meshes (a linked path is only a cache miss)."""
     st = path.stat()
-    key = (str(path.resolve()), st.st_size, st.st_mtime_ns)
+    key = (os.path.abspath(path), st.st_size, st.st_mtime_ns)
     if key in _DIGESTS:
         return _DIGESTS[key]
     entry = _digest_index() / f"{hashlib.sha256(repr(key).encode()).hexdigest()[:32]}.sha256"
