@@ -374,6 +374,22 @@ def test_init_from_a_lerobot_policy_that_is_not_pi0_fails_naming_the_valid_type(
         train(_args(fake_path, steps=2, policy="openvla", init_from=f"lerobot:{tmp_path / 'act'}"), progress=False, out_dir=tmp_path / "bad2")
 
 
+def test_a_run_on_other_demonstrations_says_why_it_trains_anew(fake_path, store, tmp_path, capsys):
+    """Demonstrations made with the same config on another machine can differ by a frame; a
+    bundle trained on them is not reused, and the new run names it and both datasets' content."""
+    first = train(_args(fake_path, steps=2), progress=False, out_dir=tmp_path / "first")
+    other = tmp_path / "other_machine"
+    make_fake_dataset(other, episodes=4, length=23, resolution=64)  # one frame shorter per episode
+    capsys.readouterr()
+    second = train(_args(other, steps=2), progress=False, out_dir=tmp_path / "second")
+    said = capsys.readouterr().out
+    assert second.run_id != first.run_id
+    assert f"training anew: finished run {first.run_id}" in said and "frames 96 there, 92 here" in said
+    capsys.readouterr()
+    train(_args(fake_path, steps=2, seed=1), progress=False, out_dir=tmp_path / "seed1")  # another parameter: nothing to explain
+    assert "training anew" not in capsys.readouterr().out
+
+
 def test_a_run_is_keyed_by_content_not_by_where_its_data_and_start_live(fake_path, store, tmp_path):
     """The same demonstrations at another path, and the same start weights named by folder
     instead of run id, are the same run (reused); the paths are logged, not keyed."""

@@ -73,7 +73,7 @@ from robustvla.robust.lerobot_init import is_lerobot_spec, lerobot_pi0_processor
 from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, params_hash, training_run_name
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, flatten_params, params_hash, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
@@ -434,8 +434,34 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
         with mlflow.start_run(run_id=unfinished[0].info.run_id) as run:
             yield run, "resumed"
     else:
+        for note in other_data_runs(experiment, params):
+            print(note)
         with start_run(experiment, params, kind=TRAIN_KIND, run_name=run_name, context=context) as run:
             yield run, "new"
+
+
+def other_data_runs(experiment: str, params: dict) -> list[str]:
+    """Why a run trains anew although a finished run (an imported bundle, say) has every one of
+    its parameters but the data's: one line per such run, naming both datasets. The expert's
+    demonstrations are not bit-identical across machines (a cpu dataset made on one 2-core Xeon
+    had 18,557 frames, the same config on another 18,556), and the data's content keys a run."""
+    setup_mlflow()
+    exp = mlflow.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    flat = flatten_params(params)
+    same = {k: v for k, v in flat.items() if not k.startswith("data.")}
+    data = {k: v for k, v in flat.items() if k.startswith("data.")}
+    notes = []
+    for run in mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string="attributes.status = 'FINISHED'", output_format="list"):
+        theirs = run.data.params
+        if any(theirs.get(k) != v for k, v in same.items()):
+            continue
+        diff = [f"{k.removeprefix('data.')} {theirs.get(k)} there, {v} here" for k, v in data.items() if theirs.get(k) != v]
+        if diff:
+            notes.append(f"training anew: finished run {run.info.run_id} ({run.info.run_name}) has these training parameters but was "
+                         f"trained on other demonstrations ({'; '.join(diff)}); demonstrations made on another machine can differ")
+    return notes
 
 
 @contextlib.contextmanager
