@@ -46,9 +46,13 @@ def _expert_actions(env, steps: int, seed: int = 3) -> np.ndarray:
     expert = make_expert(env)
     expert.reset()
     actions = []
-    for _ in range(steps):
-        actions.append(expert.act())
-        env.step(actions[-1])
+    render_every, env.render_every = env.render_every, 10**9  # the expert reads no image (rendering was 57 of 60 s)
+    try:
+        for _ in range(steps):
+            actions.append(expert.act())
+            env.step(actions[-1])
+    finally:
+        env.render_every = render_every  # the session's shared env
     return np.stack(actions)
 
 
