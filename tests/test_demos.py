@@ -15,7 +15,7 @@ pytestmark = pytest.mark.slow
 
 
 def tiny_config(**kw) -> DemoConfig:
-    base = dict(suite="libero_spatial", tasks=(0,), episodes=2, resolution=64, fast_visuals=True, lite=True)  # the profiles' visuals; full visuals rendered 2.6x slower
+    base = dict(suite="libero_spatial", tasks=(0,), episodes=2, resolution=64, fast_visuals=True, lite=True)  # the profiles' visuals: a 2-episode dataset took 2.6x as long with full ones
     return DemoConfig(**{**base, **kw})
 
 

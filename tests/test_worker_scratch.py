@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
+import pytest
 from conftest import worker_scratch
 
 
@@ -23,12 +28,6 @@ def test_a_server_store_is_left_as_it_is():
 def test_processes_a_worker_starts_use_one_torch_thread():
     """A notebook kernel inherits the worker's environment: with torch's default (a thread per
     core) it oversubscribed the two cores while the other worker ran."""
-    import os
-    import subprocess
-    import sys
-
-    import pytest
-
     if not os.environ.get("PYTEST_XDIST_WORKER"):
         pytest.skip("only xdist workers cap their children's threads; one process keeps torch's default")
     out = subprocess.run([sys.executable, "-c", "import torch; print(torch.get_num_threads())"], capture_output=True, text=True, check=True)

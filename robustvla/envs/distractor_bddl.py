@@ -25,7 +25,6 @@ from robustvla.envs.libero_env import get_suite
 from robustvla.envs.libero_setup import cache_root, ensure_libero
 
 
-
 def bddl_cache_dir() -> Path:
     """Where generated BDDL files (tasks with distractors) are written: ``<package cache>/bddl_distractors``."""
     return cache_root() / "bddl_distractors"

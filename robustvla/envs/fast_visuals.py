@@ -57,6 +57,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robustvla.envs.libero_setup import cache_root
+
 log = logging.getLogger(__name__)
 
 FAST_VISUALS_VERSION = "fv1"
@@ -82,8 +84,6 @@ def settings(ratio: float = TARGET_RATIO, min_faces: int = MIN_FACES) -> dict:
 
 def _cache_root() -> Path:
     """``<package cache>/fast_visuals`` (:func:`robustvla.envs.libero_setup.cache_root`)."""
-    from robustvla.envs.libero_setup import cache_root
-
     return cache_root() / "fast_visuals"
 
 

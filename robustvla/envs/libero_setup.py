@@ -19,7 +19,6 @@ from pathlib import Path
 import yaml
 
 
-
 def cache_root() -> Path:
     """``$ROBUSTVLA_CACHE`` (default ``~/.cache/robustvla``): every cache of the package lives
     under it (LIBERO's config, fast visuals, distractor BDDLs). Read at each call, so that a test

@@ -408,15 +408,17 @@ class _Processes:
 
 
 # ----------------------------------------------------------------------------- MLflow run
-def _find_runs(experiment: str, params: dict, statuses) -> list:
+def _experiment_runs(experiment: str, filter_string: str) -> list:
+    """The runs of ``experiment`` that match ``filter_string``, newest first (none without the experiment)."""
     setup_mlflow()
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
         return []
-    runs = mlflow.search_runs(
-        experiment_ids=[exp.experiment_id], filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{params_hash(params)}'",
-        order_by=["attributes.start_time DESC"], output_format="list",
-    )
+    return mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], output_format="list")
+
+
+def _find_runs(experiment: str, params: dict, statuses) -> list:
+    runs = _experiment_runs(experiment, f"tags.`{PARAMS_HASH_TAG}` = '{params_hash(params)}'")
     return [r for r in runs if r.info.status in statuses]
 
 
@@ -445,15 +447,11 @@ def other_data_runs(experiment: str, params: dict) -> list[str]:
     its parameters but the data's: one line per such run, naming both datasets. The expert's
     demonstrations are not bit-identical across machines (a cpu dataset made on one 2-core Xeon
     had 18,557 frames, the same config on another 18,556), and the data's content keys a run."""
-    setup_mlflow()
-    exp = mlflow.get_experiment_by_name(experiment)
-    if exp is None:
-        return []
     flat = flatten_params(params)
     same = {k: v for k, v in flat.items() if not k.startswith("data.")}
     data = {k: v for k, v in flat.items() if k.startswith("data.")}
     notes = []
-    for run in mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string="attributes.status = 'FINISHED'", output_format="list"):
+    for run in _experiment_runs(experiment, "attributes.status = 'FINISHED'"):
         theirs = run.data.params
         if any(theirs.get(k) != v for k, v in same.items()):
             continue
