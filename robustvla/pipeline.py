@@ -5,6 +5,13 @@ folder with its manifest, a finished MLflow training run), so ``robustvla reprod
 where it stopped and re-running a notebook reuses what exists. Training runs committed as
 bundles under ``reports/<profile>/runs/`` (:mod:`robustvla.track.bundles`) are imported into the
 local MLflow store first, so a fresh machine trains only what no bundle holds.
+
+The expert's demonstrations of one config are not bit-identical across machines (two 2-core
+Xeons made cpu datasets of 18,557 and 18,556 frames), and the data's content keys a training run.
+So that the committed runs are still what a fresh machine evaluates, the pipeline trains with
+``reuse_imported=REUSE_IMPORTED``: a committed run with every parameter of the wanted one but the
+data's frame count and fingerprint is reused, and the trainer prints both datasets. Set
+``pipeline.REUSE_IMPORTED = False`` to train every run on this machine's own demonstrations.
 """
 
 from __future__ import annotations
@@ -15,6 +22,7 @@ from pathlib import Path
 from robustvla.profiles import PROJECT_ROOT, Profile, get_profile
 
 HELDOUT_DEMO_SEED = 1  # base seed of the held-out demonstrations (the training demos: 0; seeds are disjoint across base seeds)
+REUSE_IMPORTED = True  # see the module docstring
 _IMPORTED: set[tuple[str, str]] = set()  # (profile, tracking uri) whose committed bundles this process imported
 
 
@@ -77,7 +85,7 @@ def baseline_policy(profile: str | Profile, progress: bool = True, backbone: str
 
     prof = get_profile(profile)
     import_committed_runs(prof)
-    result = train(train_args(prof, demos(prof), policy=backbone or prof.policy), progress=progress)
+    result = train(train_args(prof, demos(prof), policy=backbone or prof.policy), progress=progress, reuse_imported=REUSE_IMPORTED)
     return f"mlflow:{result.run_id}"
 
 
@@ -95,7 +103,7 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress, backbone=backbone)
     args = finetune_args(prof, demos(prof), method, base, seed=seed, policy=backbone or prof.policy)
-    return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs).run_id}"
+    return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs, reuse_imported=REUSE_IMPORTED).run_id}"
 
 
 def fr5_demo_config(profile: str | Profile):
@@ -118,7 +126,7 @@ def fr5_baseline_policy(profile: str | Profile, progress: bool = True) -> str:
 
     prof = get_profile(profile)
     import_committed_runs(prof)
-    return f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress).run_id}"
+    return f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
 
 
 def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
@@ -127,7 +135,7 @@ def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = T
 
     prof = get_profile(profile)
     base = fr5_baseline_policy(prof, progress=progress)
-    return f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress).run_id}"
+    return f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
 
 
 def _demos_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:

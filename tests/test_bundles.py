@@ -80,3 +80,38 @@ def test_a_damaged_or_foreign_bundle_is_named_and_not_imported(tmp_path, monkeyp
     with pytest.raises(BundleError, match="run.json lacks"):
         import_bundle(tmp_path / "foreign")
     assert import_bundles(tmp_path / "no_such_folder") == []
+
+
+def test_a_committed_run_on_another_machines_demonstrations_is_reused_only_when_asked(tmp_path, monkeypatch, capsys):
+    """The same demo config made on two machines can differ by a frame. With ``reuse_imported``
+    (the pipeline's default) the imported bundle is reused and both datasets are named; its
+    fine-tune then keeps its key. Without it, or for a run that was not imported, or for
+    demonstrations of another config (other episode count), the run trains anew."""
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=3, length=20, resolution=64)
+    _use_store(tmp_path / "here.db", monkeypatch)
+    mlflow.search_experiments()
+    shutil.copy(tmp_path / "here.db", tmp_path / "elsewhere.db")
+    base = train(_args(data), progress=False, out_dir=tmp_path / "base")
+    tune = train(_args(data, steps=2, method="robustvla", init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
+    bundles = tmp_path / "bundles"
+    export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+    other = tmp_path / "fake_other_machine"
+    make_fake_dataset(other, episodes=3, length=19, resolution=64)  # one frame shorter per episode
+    # on the machine that trained it, a local run on other demonstrations is never reused
+    assert not train(_args(other, steps=1), progress=False, out_dir=tmp_path / "local", reuse_imported=True).reused
+
+    _use_store(tmp_path / "elsewhere.db", monkeypatch)
+    (_, here_base, _), (_, here_tune, _) = sorted(import_bundles(bundles), key=lambda t: "robustvla" in t[0].name)
+    capsys.readouterr()
+    found = train(_args(other), progress=False, out_dir=tmp_path / "b2", reuse_imported=True)
+    said = capsys.readouterr().out
+    assert found.reused and found.run_id == here_base
+    assert f"reusing imported run {here_base}" in said and f"bundle of run {base.run_id}" in said and "frames 60 there, 57 here" in said
+    found_tune = train(_args(other, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), progress=False, out_dir=tmp_path / "t2", reuse_imported=True)
+    assert found_tune.reused and found_tune.run_id == here_tune
+    fewer = tmp_path / "fake_two_episodes"
+    make_fake_dataset(fewer, episodes=2, length=20, resolution=64)
+    assert not train(_args(fewer, steps=1), progress=False, out_dir=tmp_path / "b3", reuse_imported=True).reused  # another config
+    anew = train(_args(other), progress=False, out_dir=tmp_path / "b4")  # not asked
+    assert not anew.reused and anew.run_id != here_base

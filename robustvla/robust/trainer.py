@@ -73,6 +73,7 @@ from robustvla.robust.lerobot_init import is_lerobot_spec, lerobot_pi0_processor
 from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
+from robustvla.track.bundles import IMPORTED_TAG
 from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, flatten_params, params_hash, training_run_name
 from robustvla.track.registry import register_training_run
 
@@ -423,10 +424,16 @@ def _find_runs(experiment: str, params: dict, statuses) -> list:
 
 
 @contextlib.contextmanager
-def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None):
+def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None, reuse_imported: bool = False):
     """(active run, 'new' | 'resumed' | 'finished')."""
     if not force:
         done = _find_runs(experiment, params, ("FINISHED",))
+        if not done and reuse_imported:
+            done = [run for run, diff in _other_data_matches(experiment, params) if IMPORTED_TAG in run.data.tags and _same_recipe(diff)]
+            if done:
+                print(f"reusing imported run {done[0].info.run_id} ({done[0].info.run_name}, bundle of run {done[0].data.tags[IMPORTED_TAG]}): "
+                      f"it has these training parameters and was trained on demonstrations of the same config made on another machine "
+                      f"({_say_diff(_other_data_diff(done[0], params))}); pass reuse_imported=False to train on this machine's")
         if done:
             yield done[0], "finished"
             return
@@ -442,31 +449,53 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
             yield run, "new"
 
 
+# what demonstrations of one config made on two machines may differ in (the expert's episodes can
+# end a step apart); the episode and task counts and the resolution are the config's
+_RECIPE_FREE = ("data.frames", "data.fingerprint")
+
+
+def _other_data_diff(run, params: dict) -> dict[str, tuple]:
+    """{param: (theirs, ours)} of the data.* params where ``run`` differs from ``params``."""
+    flat = flatten_params(params)
+    return {k: (run.data.params.get(k), v) for k, v in flat.items() if k.startswith("data.") and run.data.params.get(k) != v}
+
+
+def _same_recipe(diff: dict) -> bool:
+    return all(k in _RECIPE_FREE for k in diff)
+
+
+def _say_diff(diff: dict) -> str:
+    return "; ".join(f"{k.removeprefix('data.')} {theirs} there, {ours} here" for k, (theirs, ours) in diff.items())
+
+
+def _other_data_matches(experiment: str, params: dict) -> list[tuple]:
+    """(run, data diff) of each finished run, newest first, with every one of ``params`` but some data.* ones."""
+    same = {k: v for k, v in flatten_params(params).items() if not k.startswith("data.")}
+    matches = []
+    for run in _experiment_runs(experiment, "attributes.status = 'FINISHED'"):
+        if all(run.data.params.get(k) == v for k, v in same.items()):
+            diff = _other_data_diff(run, params)
+            if diff:
+                matches.append((run, diff))
+    return matches
+
+
 def other_data_runs(experiment: str, params: dict) -> list[str]:
     """Why a run trains anew although a finished run (an imported bundle, say) has every one of
     its parameters but the data's: one line per such run, naming both datasets. The expert's
     demonstrations are not bit-identical across machines (a cpu dataset made on one 2-core Xeon
-    had 18,557 frames, the same config on another 18,556), and the data's content keys a run."""
-    flat = flatten_params(params)
-    same = {k: v for k, v in flat.items() if not k.startswith("data.")}
-    data = {k: v for k, v in flat.items() if k.startswith("data.")}
-    notes = []
-    for run in _experiment_runs(experiment, "attributes.status = 'FINISHED'"):
-        theirs = run.data.params
-        if any(theirs.get(k) != v for k, v in same.items()):
-            continue
-        diff = [f"{k.removeprefix('data.')} {theirs.get(k)} there, {v} here" for k, v in data.items() if theirs.get(k) != v]
-        if diff:
-            notes.append(f"training anew: finished run {run.info.run_id} ({run.info.run_name}) has these training parameters but was "
-                         f"trained on other demonstrations ({'; '.join(diff)}); demonstrations made on another machine can differ")
-    return notes
+    had 18,557 frames, the same config on another 18,556), and the data's content keys a run.
+    ``train(reuse_imported=True)`` (the pipeline's default) reuses an imported one instead."""
+    return [f"training anew: finished run {run.info.run_id} ({run.info.run_name}) has these training parameters but was "
+            f"trained on other demonstrations ({_say_diff(diff)}); demonstrations made on another machine can differ"
+            for run, diff in _other_data_matches(experiment, params)]
 
 
 @contextlib.contextmanager
-def _shared_run(procs: _Processes, experiment: str, params: dict, args: TrainArgs, resume: bool, force: bool, context: dict):
+def _shared_run(procs: _Processes, experiment: str, params: dict, args: TrainArgs, resume: bool, force: bool, context: dict, reuse_imported: bool = False):
     """The main process opens the MLflow run; every process gets ('new' | 'resumed' | 'finished', run id)."""
     run_name = args.run_name or training_run_name(args.policy, args.size, args.method, args.dataset, args.seed)
-    with (_open_run(experiment, params, run_name, resume, force, context=context) if procs.main else contextlib.nullcontext((None, None))) as (run, status):
+    with (_open_run(experiment, params, run_name, resume, force, context=context, reuse_imported=reuse_imported) if procs.main else contextlib.nullcontext((None, None))) as (run, status):
         shared = [status, run.info.run_id if run is not None else None]
         broadcast_object_list(shared)
         yield shared[0], shared[1]
@@ -568,9 +597,14 @@ def train(
     callback: Callable[[int, dict], None] | None = None,
     method_kwargs: dict | None = None,
     out_dir: str | Path | None = None,
+    reuse_imported: bool = False,
 ) -> TrainResult:
     """Train ``args`` in an MLflow run (resuming an unfinished one with the same params; reusing a
-    finished one unless ``force``). ``callback(step, metrics)`` runs after every step (tests).
+    finished one unless ``force``). ``reuse_imported``: when no run has these params, reuse a
+    finished run imported from a committed bundle (:mod:`robustvla.track.bundles`) that has all of
+    them but was trained on demonstrations of the same config made on another machine (they can
+    differ by a few frames: only ``data.frames`` and ``data.fingerprint`` may differ); it says so.
+    ``callback(step, metrics)`` runs after every step (tests).
     Local checkpoints go to ``out_dir`` (default ``<project>/outputs/train/<run id>``)."""
     # ---- setup: method, processes, data (all frames in RAM), policy, training state
     if num_threads:
@@ -599,7 +633,7 @@ def train(
 
     # the profile's other settings (evaluation sizes, ...) are logged but do not key the run:
     # changing how a profile evaluates never retrains its policies
-    with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, {**profile.to_params(), **where}) as (status, run_id):
+    with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, {**profile.to_params(), **where}, reuse_imported) as (status, run_id):
         if status == "finished":
             return _finished_result(run_id)
         work = Path(out_dir) if out_dir is not None else PROJECT_ROOT / "outputs" / "train" / run_id
