@@ -88,7 +88,10 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
     """The run whose training arguments are ``args`` and whose method has the hyperparameters
     ``method_kwargs`` resolves to (finished, else the newest unfinished). As the trainer keys
     runs, the places are not compared (PLACES); a fine-tune's start is compared by its content
-    hash (``init.version``) instead of its run id."""
+    hash (``init.version``) instead of its run id. The data are compared by the dataset folder's
+    name, which is its demo config's (the plan builds no demonstrations to hash): the FR5
+    baseline is not the LIBERO one, and a committed run on another machine's demonstrations of
+    the same config counts, as the pipeline reuses it (``pipeline.REUSE_IMPORTED``)."""
     from robustvla.robust.methods import get_method
 
     wanted = {k: v for k, v in flatten_params({"train": args.identity()}).items() if k not in PLACES}
@@ -97,7 +100,8 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
         wanted.update(flatten_params({"method": method.params()}))
     if args.init_from:
         wanted["init.version"] = policy_version(args.init_from)
-    matching = [r for r in runs if all(r.data.params.get(k) == v for k, v in wanted.items())]
+    data = Path(args.dataset).name
+    matching = [r for r in runs if Path(r.data.params.get("train.dataset", "")).name == data and all(r.data.params.get(k) == v for k, v in wanted.items())]
     rate = TRAIN_STEPS_PER_S if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
     done = [r for r in matching if r.info.status == "FINISHED"]

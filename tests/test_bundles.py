@@ -43,7 +43,7 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
 
     # the fresh machine: the data regenerated elsewhere, the store empty, the bundles imported
     _use_store(tmp_path / "elsewhere.db", monkeypatch)
-    moved = tmp_path / "fake_elsewhere"
+    moved = tmp_path / "elsewhere" / "fake"  # the same folder name (the demo config's) at another place
     shutil.copytree(data, moved)
     ids = {folder.name: (run_id, imported) for folder, run_id, imported in import_bundles(bundles)}
     (here_base, imported), (here_tune, _) = ids[b_base.name], ids[b_tune.name]
@@ -61,6 +61,7 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
     runs = _train_runs(get_profile("smoke"))
     assert _train_item("base", _args(moved), runs)[1] == f"mlflow:{here_base}"
     assert _train_item("tune", _args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), runs)[1] == f"mlflow:{here_tune}"
+    assert _train_item("base", _args(tmp_path / "fr5_demos"), runs)[1] is None  # another demo config (folder name): not this run
     got = mlflow.MlflowClient().get_metric_history(here_base, "train/loss")
     assert [m.value for m in sorted(got, key=lambda m: m.step)] == pytest.approx(base.losses)
 
