@@ -8,7 +8,9 @@ Committed data, per notebook:
   ``fig12_training_dynamics.png``;
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
-  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``;
+  (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``; and the render
+  check's ``table1_render_check_episodes.csv`` with ``table1_render_check_run.json`` ->
+  ``table1_render_check.md`` (:mod:`robustvla.eval.render_check`);
 - ``05_backbones``: ``backbones_episodes.csv`` and ``backbones_sweep_episodes.csv`` (one row per
   episode), ``backbones_speed.json`` and ``backbones_run.json`` -> ``backbones.md``,
   ``fig3c_backbones.png`` and ``fig_pi0_vs_fast.png``;
@@ -94,7 +96,24 @@ def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:
     if not (out_dir / f"{Table1Run.stem}_run.json").exists():
         return []
     report = write_table1_report(Table1Run.load(out_dir), out_dir)
-    return [report, report.with_suffix(".png")]
+    return [report, report.with_suffix(".png"), *_rebuild_episodes(out_dir, prof, RENDER_CHECK_CSV, RENDER_CHECK_RUN, write_render_check_report)]
+
+
+RENDER_CHECK_CSV, RENDER_CHECK_RUN = "table1_render_check_episodes.csv", "table1_render_check_run.json"
+
+
+def write_render_check_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """``table1_render_check.md`` from one row per episode of both scenes
+    (:func:`robustvla.eval.render_check.render_check_episodes`), saved beside it with ``made``
+    (policy label, command, machine)."""
+    from robustvla.eval.render_check import render_check_markdown, render_check_table
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, RENDER_CHECK_CSV, RENDER_CHECK_RUN)
+    md = out_dir / "table1_render_check.md"
+    md.write_text(render_check_markdown(render_check_table(episodes), made.get("policy", "?"), prof.name, made.get("command", "?"), made.get("machine", "?")))
+    return [md]
 
 
 MIXED_CSV, MIXED_RUN = "mixed_episodes.csv", "mixed_run.json"

@@ -22,6 +22,7 @@ from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations,
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
 from robustvla.eval.mixed import mixed_config
+from robustvla.eval.render_check import FULL_LABEL, render_check_configs
 from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
@@ -166,6 +167,8 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
         by_episodes.setdefault(c.episodes, []).append(spec)
     for n, policies in by_episodes.items():
         items.append(_cells_item(f"Table 1 cells at {n} paired episodes per (task, row)", _sweep(lambda p, n=n: table1_config(prof, p, episodes=n), policies)))
+    # the render check's full-scene cells of the control (its Table 1 scene cells are counted above)
+    items.append(_cells_item("render check: the control's environment rows under the full scene", _sweep(lambda p: render_check_configs(prof, p[0])[FULL_LABEL], [control])))
     return items
 
 

@@ -88,6 +88,17 @@ def _check_table1(out, prof):
     assert (out / "table1.png").stat().st_size > 1000 and (out / "table1_budget.csv").exists()
     write_table1_report(Table1Run.load(out), out)  # what reproduce --from-committed does
     assert (out / "table1.md").read_text() == report
+    # the render check: the control's clean, lighting and irrelevant-objects episodes under both scenes
+    from robustvla.eval.render_check import FULL_LABEL, ROWS, TABLE1_LABEL
+    from robustvla.reports import rebuild_from_committed
+
+    check = pd.read_csv(out / "table1_render_check_episodes.csv")
+    assert set(check.scene) == {TABLE1_LABEL, FULL_LABEL} and set(check.perturbation) == set(ROWS) and len(check) == 2 * len(ROWS) * len(prof.tasks) * prof.table1_episodes
+    assert not check[check.scene == FULL_LABEL].fast_visuals.any() and check[check.scene == TABLE1_LABEL].lite.all()
+    md = (out / "table1_render_check.md").read_text()
+    assert all(f"| {r} |" in md for r in ROWS)
+    assert "table1_render_check.md" in [p.name for p in rebuild_from_committed(prof, ["04_table1"], reports_dir=out.parent)["04_table1"]]
+    assert (out / "table1_render_check.md").read_text() == md
 
 
 def _check_mixed(out, prof):

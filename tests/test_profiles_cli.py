@@ -140,7 +140,7 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert "Table 1 cells at 1 paired episodes per (task, row): 0/108 cells complete, 0/108 episodes (6 policies not trained yet)" in out
     # the fine-tunes 07, 08, 09, 11 and 12 share with 04_table1 counted once; 09 adds two eps models and the held-out demos,
     # 05 and 06 two backbone baselines (20 steps) with their controls and RobustVLA(OpenVLA-style) (4 steps)
-    assert "total: 5 demo episodes, 168 training steps and 286 evaluation episodes to compute" in out  # 13: 2 FR5 demos, 28 steps, 24 trials
+    assert "total: 5 demo episodes, 168 training steps and 289 evaluation episodes to compute" in out  # 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
     assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
