@@ -10,7 +10,10 @@ The expert's demonstrations of one config are not bit-identical across machines 
 Xeons made cpu datasets of 18,557 and 18,556 frames), and the data's content keys a training run.
 So that the committed runs are still what a fresh machine evaluates, the pipeline trains with
 ``reuse_imported=REUSE_IMPORTED``: a committed run with every parameter of the wanted one but the
-data's frame count and fingerprint is reused, and the trainer prints both datasets. Set
+data's frame count and fingerprint is reused, and the trainer prints both datasets. On a machine
+that has not built the demonstrations, a committed run that fits is reused before they are
+built (:func:`robustvla.robust.run_lookup.matching_runs`: the same training arguments and demo
+config), so evaluating the committed models costs no demonstrations. Set
 ``pipeline.REUSE_IMPORTED = False`` to train every run on this machine's own demonstrations.
 """
 
@@ -85,6 +88,9 @@ def baseline_policy(profile: str | Profile, progress: bool = True, backbone: str
 
     prof = get_profile(profile)
     import_committed_runs(prof)
+    found = imported_without_demos(prof, train_args(prof, demos_path(prof), policy=backbone or prof.policy))
+    if found:
+        return found
     result = train(train_args(prof, demos(prof), policy=backbone or prof.policy), progress=progress, reuse_imported=REUSE_IMPORTED)
     return f"mlflow:{result.run_id}"
 
@@ -102,6 +108,9 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
 
     prof = get_profile(profile)
     base = baseline_policy(prof, progress=progress, backbone=backbone)
+    found = imported_without_demos(prof, finetune_args(prof, demos_path(prof), method, base, seed=seed, policy=backbone or prof.policy), method_kwargs)
+    if found:
+        return found
     args = finetune_args(prof, demos(prof), method, base, seed=seed, policy=backbone or prof.policy)
     return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs, reuse_imported=REUSE_IMPORTED).run_id}"
 
@@ -126,7 +135,8 @@ def fr5_baseline_policy(profile: str | Profile, progress: bool = True) -> str:
 
     prof = get_profile(profile)
     import_committed_runs(prof)
-    return f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
+    found = imported_without_demos(prof, train_args(prof, fr5_demos_path(prof)))
+    return found or f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
 
 
 def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
@@ -135,7 +145,32 @@ def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = T
 
     prof = get_profile(profile)
     base = fr5_baseline_policy(prof, progress=progress)
-    return f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
+    found = imported_without_demos(prof, finetune_args(prof, fr5_demos_path(prof), method, base, seed=seed))
+    return found or f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
+
+
+def fr5_demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """Where the profile's FR5 dataset is (or will be), beside the LIBERO one."""
+    return demos_path(profile, root).parent / fr5_demo_config(profile).name
+
+
+def imported_without_demos(profile: str | Profile, args, method_kwargs: dict | None = None) -> str | None:
+    """``mlflow:<run id>`` of the newest finished run imported from a committed bundle with the
+    training arguments ``args`` (:func:`robustvla.robust.run_lookup.matching_runs`), when
+    ``args.dataset`` is not on this machine and ``REUSE_IMPORTED`` holds; else None (the trainer
+    then looks the run up by the data's content, building the demonstrations first)."""
+    if not REUSE_IMPORTED or Path(args.dataset).exists():
+        return None
+    from robustvla.robust.run_lookup import matching_runs, training_runs  # heavy: torch
+    from robustvla.track.bundles import IMPORTED_TAG  # heavy: mlflow
+
+    done = [r for r in matching_runs(args, training_runs(get_profile(profile).name), method_kwargs) if r.info.status == "FINISHED" and IMPORTED_TAG in r.data.tags]
+    if not done:
+        return None
+    run = done[0]
+    print(f"reusing imported run {run.info.run_id} ({run.info.run_name}, bundle of run {run.data.tags[IMPORTED_TAG]}) without building its "
+          f"demonstrations: {Path(args.dataset).name} is not on this machine")
+    return f"mlflow:{run.info.run_id}"
 
 
 def _demos_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:

@@ -17,7 +17,7 @@ import mlflow
 
 from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
-from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, policy_version, results_dir, summarize
+from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, results_dir, summarize
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
@@ -26,8 +26,7 @@ from robustvla.eval.render_check import FULL_LABEL, render_check_configs
 from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
-from robustvla.track import experiment_name, setup_mlflow
-from robustvla.track.mlflow_runs import flatten_params
+from robustvla.robust.run_lookup import matching_runs, training_runs
 
 # Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
 EVAL_EPISODES_PER_MIN = 15.0  # Table 1 sweep, 2 workers, one pool per sweep: about 8 s per episode (reports/cpu/benchmarks.md)
@@ -72,9 +71,7 @@ def _demos_item(prof: Profile) -> tuple[Item, Path]:
 
 
 def _train_runs(prof: Profile) -> list:
-    setup_mlflow()
-    exp = mlflow.get_experiment_by_name(experiment_name("train", prof.name))
-    return mlflow.search_runs(experiment_ids=[exp.experiment_id], order_by=["attributes.start_time DESC"], output_format="list") if exp else []
+    return training_runs(prof.name)
 
 
 def _steps_done(run) -> int:
@@ -82,27 +79,13 @@ def _steps_done(run) -> int:
     return max((m.step for m in hist), default=0)
 
 
-PLACES = ("train.dataset", "train.init_from")  # where the data and the start live: logged, not keyed (a run imported from a bundle has the originals)
-
-
 def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None) -> tuple[Item, str | None]:
     """The run whose training arguments are ``args`` and whose method has the hyperparameters
-    ``method_kwargs`` resolves to (finished, else the newest unfinished). As the trainer keys
-    runs, the places are not compared (PLACES); a fine-tune's start is compared by its content
-    hash (``init.version``) instead of its run id. The data are compared by the dataset folder's
-    name, which is its demo config's (the plan builds no demonstrations to hash): the FR5
-    baseline is not the LIBERO one, and a committed run on another machine's demonstrations of
-    the same config counts, as the pipeline reuses it (``pipeline.REUSE_IMPORTED``)."""
-    from robustvla.robust.methods import get_method
-
-    wanted = {k: v for k, v in flatten_params({"train": args.identity()}).items() if k not in PLACES}
-    method = get_method(args.method, **(method_kwargs or {}))
-    if hasattr(method, "params"):  # robust methods: their hyperparameters key the run too
-        wanted.update(flatten_params({"method": method.params()}))
-    if args.init_from:
-        wanted["init.version"] = policy_version(args.init_from)
-    data = Path(args.dataset).name
-    matching = [r for r in runs if Path(r.data.params.get("train.dataset", "")).name == data and all(r.data.params.get(k) == v for k, v in wanted.items())]
+    ``method_kwargs`` resolves to (finished, else the newest unfinished), matched without the
+    demonstrations (:func:`robustvla.robust.run_lookup.matching_runs`): the FR5 baseline is not
+    the LIBERO one, and a committed run on another machine's demonstrations of the same config
+    counts, as the pipeline reuses it (``pipeline.REUSE_IMPORTED``)."""
+    matching = matching_runs(args, runs, method_kwargs)
     rate = TRAIN_STEPS_PER_S if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
     done = [r for r in matching if r.info.status == "FINISHED"]
@@ -266,7 +249,7 @@ def _fr5_items(prof: Profile, runs: list) -> list[Item]:
     from robustvla.eval.fr5_eval import fr5_configs
 
     cfg = pipeline.fr5_demo_config(prof)
-    path = pipeline.demos_path(prof).parent / cfg.name
+    path = pipeline.fr5_demos_path(prof)
     done = (path / MANIFEST).exists()
     items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks))]
     base_item, base = _train_item("FR5 pi0 from scratch", pipeline.train_args(prof, path), runs)

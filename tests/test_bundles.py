@@ -116,3 +116,39 @@ def test_a_committed_run_on_another_machines_demonstrations_is_reused_only_when_
     assert not train(_args(fewer, steps=1), progress=False, out_dir=tmp_path / "b3", reuse_imported=True).reused  # another config
     anew = train(_args(other), progress=False, out_dir=tmp_path / "b4")  # not asked
     assert not anew.reused and anew.run_id != here_base
+
+
+def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstrations(tmp_path, monkeypatch, capsys):
+    """The pipeline on a machine without the demonstrations finds the committed baseline and its
+    fine-tune by their training arguments and demo config, and builds nothing; with
+    ``REUSE_IMPORTED`` off it would build them (here: the patched builder says so)."""
+    from robustvla import pipeline
+
+    named = tmp_path / "made_elsewhere" / pipeline.demo_config("smoke").name  # the smoke demos, as another machine made them
+    make_fake_dataset(named, episodes=2, length=16, resolution=64)
+    _use_store(tmp_path / "there.db", monkeypatch)
+    base = train(pipeline.train_args("smoke", named), progress=False, out_dir=tmp_path / "base")
+    tune = train(pipeline.finetune_args("smoke", named, "baseline", f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
+    bundles = tmp_path / "bundles"
+    export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+
+    _use_store(tmp_path / "here.db", monkeypatch)
+    monkeypatch.setenv("ROBUSTVLA_DATA", str(tmp_path / "empty_data"))
+    monkeypatch.setattr(pipeline, "committed_runs", lambda profile: bundles)
+    monkeypatch.setattr(pipeline, "_IMPORTED", set())
+
+    def no_demos(*a, **k):
+        raise AssertionError("built the demonstrations")
+
+    monkeypatch.setattr(pipeline, "demos", no_demos)
+    here_base = pipeline.baseline_policy("smoke", progress=False)
+    here_tune = pipeline.finetuned_policy("smoke", "baseline", progress=False)
+    said = capsys.readouterr().out
+    assert here_base != f"mlflow:{base.run_id}" and mlflow.get_run(here_base.split(":")[1]).data.tags["robustvla.imported_from"] == base.run_id
+    assert mlflow.get_run(here_tune.split(":")[1]).data.tags["robustvla.imported_from"] == tune.run_id
+    assert said.count("without building its demonstrations") == 3  # the baseline, then the fine-tune's baseline and the fine-tune
+    with pytest.raises(AssertionError, match="built the demonstrations"):
+        pipeline.finetuned_policy("smoke", "robustvla", progress=False)  # not committed: it needs the demonstrations
+    monkeypatch.setattr(pipeline, "REUSE_IMPORTED", False)
+    with pytest.raises(AssertionError, match="built the demonstrations"):
+        pipeline.baseline_policy("smoke", progress=False)
