@@ -429,11 +429,13 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
     if not force:
         done = _find_runs(experiment, params, ("FINISHED",))
         if not done and reuse_imported:
-            done = [run for run, diff in _other_data_matches(experiment, params) if IMPORTED_TAG in run.data.tags and _same_recipe(diff)]
-            if done:
-                print(f"reusing imported run {done[0].info.run_id} ({done[0].info.run_name}, bundle of run {done[0].data.tags[IMPORTED_TAG]}): "
+            reusable = [(run, diff) for run, diff in _other_data_matches(experiment, params) if IMPORTED_TAG in run.data.tags and _same_recipe(diff)]
+            if reusable:
+                run, diff = reusable[0]
+                print(f"reusing imported run {run.info.run_id} ({run.info.run_name}, bundle of run {run.data.tags[IMPORTED_TAG]}): "
                       f"it has these training parameters and was trained on demonstrations of the same config made on another machine "
-                      f"({_say_diff(_other_data_diff(done[0], params))}); pass reuse_imported=False to train on this machine's")
+                      f"({_say_diff(diff)}); pass reuse_imported=False to train on this machine's")
+                done = [run]
         if done:
             yield done[0], "finished"
             return
