@@ -17,6 +17,8 @@ from robustvla.eval import harness
 from robustvla.eval.rollout import RandomPolicy
 from robustvla.eval.specs import Cell, EnvSettings
 
+PROJECT = Path(__file__).resolve().parent.parent
+
 torch.set_num_threads(1)
 RES = 64
 DISTRACTOR = "cookies_1"  # not an object of interest of libero_spatial task 0 (bowl_1 onto plate_1)
@@ -207,3 +209,16 @@ def test_byovla_around_a_small_pi0_runs_through_the_harness_and_records_its_edit
     verify_rrd(path)
     printed = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "print", str(path)], capture_output=True, text=True, check=True).stdout
     assert all(f" - {e} - " in printed for e in ("/cameras/image/sensitive", "/intervention/forward_passes", "/intervention/log"))
+
+
+def test_one_opencv_build_is_installed_the_pinned_headless_one():
+    """BYOVLA's inpainting (and its cells' key) is OpenCV's: exactly one build provides cv2."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    import cv2
+
+    pinned = next(line.split("==")[1].strip() for line in (PROJECT / "environment.txt").read_text().splitlines() if line.startswith("opencv-python-headless=="))
+    assert version("opencv-python-headless") == pinned and cv2.__version__ == ".".join(pinned.split(".")[:3])
+    for other in ("opencv-python", "opencv-contrib-python", "opencv-contrib-python-headless"):
+        with pytest.raises(PackageNotFoundError):
+            version(other)

@@ -32,7 +32,8 @@ Offline stand-ins (this reproduction has no network, VLM or large segmenter):
 - **GPT-4o-mini's list of irrelevant objects** -> the task definition: every instance that is
   neither the robot nor one of the BDDL ``:obj_of_interest`` is irrelevant; backgrounds are the
   arena parts (walls and floor, the table).
-- **LaMa** -> ``cv2.inpaint`` (Telea's method).
+- **LaMa** -> ``cv2.inpaint`` (Telea's method), from the pinned ``opencv-python-headless``, the only
+  OpenCV build installed (its version is part of the wrapper's version, so of its cells' key).
 
 Policies blind to images (``needs_images`` False: the expert, the random policy) pass through
 unedited, with no probe.
