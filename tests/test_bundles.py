@@ -3,6 +3,7 @@ is found by the trainer (no retraining), and so is a fine-tune of it."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import shutil
 
@@ -39,7 +40,7 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
     b_base, b_tune = export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
     assert export_run(base.run_id, bundles) == b_base  # exporting again leaves it as it is
     meta = read_bundle(b_base)
-    assert meta["run_id"] == base.run_id and "model.safetensors" in meta["files"] and (b_base / "metrics.csv").read_text().count("train/loss") == 4
+    assert meta["run_id"] == base.run_id and "model.safetensors" in meta["files"] and gzip.open(b_base / "metrics.csv.gz", "rt").read().count("train/loss") == 4
 
     # the fresh machine: the data regenerated elsewhere, the store empty, the bundles imported
     _use_store(tmp_path / "elsewhere.db", monkeypatch)
@@ -152,3 +153,16 @@ def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstratio
     monkeypatch.setattr(pipeline, "REUSE_IMPORTED", False)
     with pytest.raises(AssertionError, match="built the demonstrations"):
         pipeline.baseline_policy("smoke", progress=False)
+
+
+def test_a_bundle_written_before_gzip_imports_its_metric_history(tmp_path, monkeypatch):
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=2, length=16, resolution=64)
+    _use_store(tmp_path / "there.db", monkeypatch)
+    run = train(_args(data, steps=2), progress=False, out_dir=tmp_path / "run")
+    folder = export_run(run.run_id, tmp_path / "bundles")
+    (folder / "metrics.csv").write_text(gzip.open(folder / "metrics.csv.gz", "rt").read())  # the older layout
+    (folder / "metrics.csv.gz").unlink()
+    _use_store(tmp_path / "here.db", monkeypatch)
+    rid, imported = import_bundle(folder)
+    assert imported and [m.value for m in sorted(mlflow.MlflowClient().get_metric_history(rid, "train/loss"), key=lambda m: m.step)] == pytest.approx(run.losses)

@@ -6,7 +6,8 @@ cores). A bundle is a finished training run as plain files, small enough to comm
 report it feeds (``reports/<profile>/runs/<name>/``):
 
 - ``run.json``: the experiment, run name, params, tags and final metrics, and the run id it came from;
-- ``metrics.csv``: every logged metric value (step, key, value), for the training-dynamics plots;
+- ``metrics.csv.gz``: every logged metric value (key, step, value, timestamp), for the training-dynamics
+  plots, gzipped (a 5,000-step RobustVLA run logs 8 MB of it; bundles written before hold ``metrics.csv``);
 - ``pretrained_model/``: the final checkpoint (EMA weights, config, processors), byte for byte.
 
 :func:`import_bundles` makes each one a FINISHED run of the local store with the same params and
@@ -24,7 +25,9 @@ Example (export the finished training runs of a profile, then import them elsewh
 from __future__ import annotations
 
 import csv
+import gzip
 import hashlib
+import io
 import json
 import re
 import shutil
@@ -40,6 +43,14 @@ BUNDLE_VERSION = 1
 CHECKPOINT_ARTIFACT = "checkpoints/last/pretrained_model"
 IMPORTED_TAG = "robustvla.imported_from"  # the run id a bundle came from
 SKIP_TAGS = ("mlflow.source.", "mlflow.user", "mlflow.log-model", "mlflow.runName")  # machine-local tags a bundle does not carry
+
+
+METRICS_FILE, LEGACY_METRICS_FILE = "metrics.csv.gz", "metrics.csv"
+
+
+def _gzip_text(path: Path):
+    """A text file written gzipped with no timestamp in its header (the same metrics, the same bytes)."""
+    return io.TextIOWrapper(gzip.GzipFile(path, "wb", mtime=0), encoding="utf-8", newline="")
 
 
 class BundleError(ValueError):
@@ -78,7 +89,7 @@ def export_run(run_id: str, dest: str | Path) -> Path:
         ckpt = Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT_ARTIFACT, dst_path=str(tmp / "dl")))
         shutil.move(str(ckpt), tmp / "pretrained_model")
         shutil.rmtree(tmp / "dl", ignore_errors=True)
-        with open(tmp / "metrics.csv", "w", newline="") as f:
+        with _gzip_text(tmp / METRICS_FILE) as f:
             out = csv.writer(f)
             out.writerow(["key", "step", "value", "timestamp"])
             for key in sorted(run.data.metrics):
@@ -147,8 +158,9 @@ def import_bundle(folder: str | Path) -> tuple[str, bool]:
         for i in range(0, len(params), 100):
             client.log_batch(rid, params=params[i : i + 100])
         metrics = []
-        if (folder / "metrics.csv").exists():
-            with open(folder / "metrics.csv", newline="") as f:
+        found = [folder / n for n in (METRICS_FILE, LEGACY_METRICS_FILE) if (folder / n).exists()]
+        if found:
+            with (gzip.open(found[0], "rt", newline="") if found[0].name.endswith(".gz") else open(found[0], newline="")) as f:
                 metrics = [Metric(r["key"], float(r["value"]), int(r["timestamp"]), int(r["step"])) for r in csv.DictReader(f)]
         for i in range(0, len(metrics), 900):
             client.log_batch(rid, metrics=metrics[i : i + 900])
