@@ -32,6 +32,12 @@ from robustvla.robust.run_lookup import matching_runs, training_runs
 EVAL_EPISODES_PER_MIN = 15.0  # Table 1 sweep, 2 workers, one pool per sweep: about 8 s per episode (reports/cpu/benchmarks.md)
 TRAIN_STEPS_PER_S = 6.0  # pi0 small at batch 64: 20,000 steps in 55.1 min (reports/cpu/baseline.md)
 ROBUST_TRAIN_STEPS_PER_S = 1.09  # a robustvla fine-tune step, 4.2x a baseline step (reports/cpu/benchmarks.md); used for every non-baseline method
+# BYOVLA episodes: its probe adds (44.4 - 1.27) / 100 = 0.43 s per env step on one core (Fig. 4b,
+# reports/cpu/inference_speed.md: 100-step episodes, BYOVLA(pi0) against pi0). An episode of about
+# 160 steps (the suite's 220-step limit for failures, about 100 for successes) then takes about
+# 8 + 0.43 * 160 = 77 s per worker: 2 workers give about 1.6 episodes/min.
+BYOVLA_EPISODES_PER_MIN = 1.6
+UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for BYOVLA around a policy not trained yet
 DEMO_EPISODES_PER_MIN = 4.0  # scripted demos generated, rendered and written: about 50 min for 200 episodes
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
 UNFINISHED = ("RUNNING", "FAILED", "KILLED")
@@ -46,12 +52,15 @@ class Item:
     demos: int = 0  # demonstration episodes still to generate
     steps: int = 0  # training steps still to run
     steps_per_s: float = TRAIN_STEPS_PER_S
-    episodes: int = 0  # evaluation episodes still to run
+    episodes: int = 0  # evaluation episodes still to run (BYOVLA's among them)
     minutes: float = 0.0  # fixed cost (env building, rendering)
+    byovla_episodes: int = 0  # of ``episodes``, those of a BYOVLA policy (its probe makes them about 9x dearer)
 
     @property
     def hours(self) -> float:
-        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + self.episodes / EVAL_EPISODES_PER_MIN + self.minutes) / 60
+        plain = self.episodes - self.byovla_episodes
+        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + plain / EVAL_EPISODES_PER_MIN
+                + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN + self.minutes) / 60
 
 
 @dataclass
@@ -98,11 +107,21 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
     return Item(what, "missing", steps=args.steps, steps_per_s=rate), None
 
 
+def _untrained(spec: str | None) -> bool:
+    return spec is None or spec == UNTRAINED_BYOVLA
+
+
+def _byovla_around(spec: str | None) -> str:
+    """BYOVLA around ``spec``, or the placeholder while ``spec`` is not trained."""
+    return BYOVLA_PREFIX + spec if spec else UNTRAINED_BYOVLA
+
+
 def _cells_item(what: str, cfg: SweepConfig) -> Item:
-    """Stored episodes of a sweep's cells; a policy not trained yet (``None``) has none."""
+    """Stored episodes of a sweep's cells; a policy not trained yet (``None``, or
+    :data:`UNTRAINED_BYOVLA`) has none. BYOVLA's missing episodes are counted apart, at their rate."""
     per_policy = len(expand_perturbations(cfg.perturbations, cfg.levels)) * len(cfg.tasks) * cfg.episodes
     total = per_policy * len(cfg.policies)
-    known = [p for p in cfg.policies if p is not None]
+    known = [p for p in cfg.policies if not _untrained(p)]
     cells = build_cells(dataclasses.replace(cfg, policies=known)) if known else []
     root = results_dir(cfg.profile)
     done = [summarize(load_episodes(c, root))["episodes_done"] for c in cells]
@@ -110,13 +129,16 @@ def _cells_item(what: str, cfg: SweepConfig) -> Item:
     n_untrained = len(cfg.policies) - len(known)
     untrained = f" ({n_untrained} {'policy' if n_untrained == 1 else 'policies'} not trained yet)" if n_untrained else ""
     n_cells = len(cells) + n_untrained * per_policy // cfg.episodes
-    return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done))
+    byovla_done = sum(d for d, c in zip(done, cells) if c.policy.startswith(BYOVLA_PREFIX))
+    byovla_total = per_policy * sum(1 for p in cfg.policies if p is not None and p.startswith(BYOVLA_PREFIX))
+    return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done),
+                byovla_episodes=byovla_total - byovla_done)
 
 
 def _sweep(build, policies: list[str | None]) -> SweepConfig:
-    """The sweep ``build(policies)`` with its untrained policies (``None``) kept as ``None``."""
-    cfg = build([p or "untrained" for p in policies])
-    cfg.policies = list(policies)  # set after validation: a placeholder None is not a policy spec
+    """The sweep ``build(policies)`` with its untrained policies (``None``, :data:`UNTRAINED_BYOVLA`) kept as they are."""
+    cfg = build(["untrained" if _untrained(p) else p for p in policies])
+    cfg.policies = list(policies)  # set after validation: a placeholder is not a policy spec
     return cfg
 
 
@@ -146,7 +168,7 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
     control = specs.get(("baseline", prof.table1_seeds[0]))
     by_episodes: dict[int, list[str | None]] = {}
     for c in columns:
-        spec = (BYOVLA_PREFIX + control if control else None) if c.method == "byovla" else specs[(c.method, c.train_seed)]
+        spec = _byovla_around(control) if c.method == "byovla" else specs[(c.method, c.train_seed)]
         by_episodes.setdefault(c.episodes, []).append(spec)
     for n, policies in by_episodes.items():
         items.append(_cells_item(f"Table 1 cells at {n} paired episodes per (task, row)", _sweep(lambda p, n=n: table1_config(prof, p, episodes=n), policies)))
@@ -169,7 +191,7 @@ def _control_and_robust(prof: Profile, dataset, base: str | None, runs: list) ->
 def _mixed_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
     """Fig. 4c's policies (:func:`_control_and_robust`, and BYOVLA around the control) and its mixed cells."""
     items, specs = _control_and_robust(prof, dataset, base, runs)
-    policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]
+    policies = [*specs, _byovla_around(specs[0])]
     return [*items, _cells_item("mixed-perturbation cells", _sweep(lambda p: mixed_config(prof, p), policies))]
 
 
@@ -240,7 +262,7 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     control = specs["OpenVLA-style"]
     items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust])))
     items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
-                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [BYOVLA_PREFIX + control if control else None])))
+                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [_byovla_around(control)])))
     return items
 
 
@@ -259,7 +281,7 @@ def _fr5_items(prof: Profile, runs: list) -> list[Item]:
         item, spec = _finetune_item(prof, path, base, runs, label, method, prof.table1_seeds[0])
         items.append(item)
         specs.append(spec)
-    policies = [*specs, BYOVLA_PREFIX + specs[0] if specs[0] else None]
+    policies = [*specs, _byovla_around(specs[0])]
     shapes = fr5_configs(prof, ["expert"])  # one sweep per trial count
     items += [_cells_item(f"FR5 trials ({c.episodes} per task and row)", _sweep(lambda p, i=i: fr5_configs(prof, p)[i], policies)) for i, c in enumerate(shapes)]
     return items
@@ -296,8 +318,13 @@ def _duration(hours: float) -> str:
     return f"about {hours:.1f} h" if hours >= 1 else f"about {max(1, round(60 * hours))} min"
 
 
+def _episodes_text(it: Item) -> str:
+    byovla = f" ({it.byovla_episodes:,} of them BYOVLA's)" if it.byovla_episodes else ""
+    return f"{it.episodes:,} evaluation episodes{byovla}"
+
+
 def _todo(it: Item) -> str:
-    parts = [f"{it.demos:,} demo episodes" if it.demos else "", f"{it.steps:,} training steps" if it.steps else "", f"{it.episodes:,} evaluation episodes" if it.episodes else ""]
+    parts = [f"{it.demos:,} demo episodes" if it.demos else "", f"{it.steps:,} training steps" if it.steps else "", _episodes_text(it) if it.episodes else ""]
     todo = ", ".join(p for p in parts if p)
     if todo:
         return f"to do: {todo}, {_duration(it.hours)}"
@@ -321,7 +348,8 @@ def format_plan(plans: list[NotebookPlan], profile: str) -> str:
         f"\ntotal: {sum(i.demos for i in items):,} demo episodes, {sum(i.steps for i in items):,} training steps and "
         f"{sum(i.episodes for i in items):,} evaluation episodes to compute, {_duration(sum(i.hours for i in items))} on this machine"
         f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
-        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min; "
+        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min, "
+        f"{BYOVLA_EPISODES_PER_MIN:g} BYOVLA episodes/min (its probe, Fig. 4b); "
         "a cell two notebooks share, such as Table 1's clean cell of pi0, is counted in each: the episode total is an upper bound)"
     )
     return "\n".join(lines)

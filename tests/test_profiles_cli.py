@@ -138,6 +138,12 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert "train eps=0.015 fine-tune (robustvla, 4 steps)" in out and "held-out demos libero_spatial_t0_1ep_64px_fast_s1: missing" in out
     assert "mixed-perturbation cells: 0/3 cells complete, 0/3 episodes (3 policies not trained yet)" in out
     assert "Table 1 cells at 1 paired episodes per (task, row): 0/108 cells complete, 0/108 episodes (6 policies not trained yet)" in out
+    # BYOVLA's episodes are counted apart, at their own (probe-bound) rate: its Table 1 column, its mixed cell
+    assert "0/108 episodes (6 policies not trained yet); to do: 108 evaluation episodes (18 of them BYOVLA's)" in out
+    assert "0/3 episodes (3 policies not trained yet); to do: 3 evaluation episodes (1 of them BYOVLA's)" in out
+    from robustvla.reproduce_plan import BYOVLA_EPISODES_PER_MIN, EVAL_EPISODES_PER_MIN, Item
+
+    assert Item("x", "y", episodes=10, byovla_episodes=4).hours * 60 == pytest.approx(6 / EVAL_EPISODES_PER_MIN + 4 / BYOVLA_EPISODES_PER_MIN)
     # the fine-tunes 07, 08, 09, 11 and 12 share with 04_table1 counted once; 09 adds two eps models and the held-out demos,
     # 05 and 06 two backbone baselines (20 steps) with their controls and RobustVLA(OpenVLA-style) (4 steps)
     assert "total: 5 demo episodes, 168 training steps and 289 evaluation episodes to compute" in out  # 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
