@@ -154,16 +154,18 @@ def test_cell_episodes_are_the_same_with_any_grouping_in_lockstep(small_policy):
 
 
 @pytest.mark.slow
-def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_policy, tmp_path):
+def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_policy, tmp_path, capsys):
     """Through the sweep path: 3 episodes in blocks of 2 envs; a lost record is run again
-    alone in its block and comes back the same."""
+    alone in its block and comes back the same. The progress bar counts episodes, not blocks."""
     from robustvla.policies import policy_version
 
     _, ckpt = small_policy
     cell = Cell(str(ckpt), policy_version(str(ckpt)), "libero_spatial", 0, "clean", episodes=3, env=EnvSettings(resolution=RES, n_action_steps=5, max_steps=10, envs_per_worker=2))
     try:
-        (summary,) = harness.run_cells([cell], tmp_path, workers=1, log_mlflow=False, progress=False)
+        (summary,) = harness.run_cells([cell], tmp_path, workers=1, log_mlflow=False, progress=True)
         assert summary["episodes_done"] == 3 and summary["complete"]
+        bar = capsys.readouterr().err
+        assert " 0/3 " in bar and " 3/3 " in bar and "4/3" not in bar, bar  # 2 blocks, 3 episodes
         first = _digests(harness.load_episodes(cell, tmp_path))
         (harness.cell_dir(cell, tmp_path) / "episodes" / "00000.json").unlink()
         harness.run_cells([cell], tmp_path, workers=1, log_mlflow=False, progress=False)

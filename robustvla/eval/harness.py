@@ -561,7 +561,8 @@ def run_cells(
     run_map = _process_map if executor == "process" else _ray_map
     total = sum(c.episodes for c in by_key.values())
     desc = f"{cells[0].policy} {cells[0].suite}/{cells[0].task} {cells[0].perturbation}" if len(cells) == 1 else f"{len(by_key)} cells"
-    with tqdm(total=total, initial=total - len(jobs), desc=desc, unit="ep", disable=not progress) as bar:
+    # episodes, not jobs: a lockstep job is a block of up to envs_per_worker episodes
+    with tqdm(total=total, initial=total - sum(remaining.values()), desc=desc, unit="ep", disable=not progress) as bar:
         for position, ep in run_map(jobs, workers, threads_per_worker):
             cell = job_cells[position]
             _write_json_atomic(cell_dir(cell, root) / "episodes" / f"{ep['index']:05d}.json", ep)
