@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from robustvla.baselines.byovla import BYOVLA, BYOVLAConfig, action_delta, noise_floor, with_image
+from robustvla.baselines.byovla import BYOVLA, BYOVLA_VERSION, BYOVLAConfig, action_delta, noise_floor, with_image
 from robustvla.envs.segmentation import instance_labels, task_regions
 from robustvla.eval import harness
 from robustvla.eval.rollout import RandomPolicy
@@ -145,7 +145,7 @@ def test_bad_wrapped_policy_names_are_clear_errors(spatial_env):
         BYOVLA(object(), spatial_env)
     with pytest.raises(ValueError, match="n_samples"):
         BYOVLAConfig(n_samples=0)
-    assert harness.policy_version("byovla:random").startswith("byovla-1-opencv") and harness.policy_version("byovla:random").endswith("+random-1")
+    assert harness.policy_version("byovla:random").startswith(f"byovla-{BYOVLA_VERSION}-opencv") and harness.policy_version("byovla:random").endswith("+random-1")
 
 
 def test_action_delta_is_the_weighted_translation_distance():
@@ -222,3 +222,25 @@ def test_one_opencv_build_is_installed_the_pinned_headless_one():
     for other in ("opencv-python", "opencv-contrib-python", "opencv-contrib-python-headless"):
         with pytest.raises(PackageNotFoundError):
             version(other)
+
+
+def test_the_batched_probe_decides_as_one_pass_per_image_does(small_pi0, spatial_env):
+    """BYOVLA's probe images in one forward pass (the default) against one pass per image (as
+    published): the same regions, the same Deltas up to the batch's rounding, the same edit, in
+    fewer passes."""
+    import dataclasses
+
+    runner, _ = small_pi0
+    obs = _scene_with_distractor_in_front(spatial_env)
+    queries = {}
+    for batched in (True, False):
+        byovla = BYOVLA(runner, spatial_env, config=dataclasses.replace(BYOVLAConfig(), batched_probe=batched), seed=3)
+        byovla.select_chunk(obs)
+        queries[batched] = byovla.last_query
+    fast, slow = queries[True], queries[False]
+    assert [(p.name, p.kind, p.sensitive) for p in fast.probes] == [(p.name, p.kind, p.sensitive) for p in slow.probes]
+    assert np.allclose([p.delta for p in fast.probes], [p.delta for p in slow.probes], rtol=1e-4, atol=1e-6)
+    recoloured = [p for p in slow.probes if p.recolours]
+    assert fast.forward_passes == 2 + len(recoloured) < slow.forward_passes  # probe, one per sensitive background, final
+    if all(p.recolours == BYOVLAConfig().max_recolours for p in recoloured):  # no loop stopped early: the same colours were drawn
+        assert (fast.edited is None) == (slow.edited is None) and (fast.edited is None or np.array_equal(fast.edited, slow.edited))

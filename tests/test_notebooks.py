@@ -221,10 +221,13 @@ def _check_pi0_vs_byovla(out, prof):
 
 def _check_inference_speed(out, prof):
     report = json.loads((out / "inference_speed.json").read_text())
-    assert set(report["query_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)"} and report["query_seconds"]["pi0"]["n"] == 3
-    assert set(report["ratio_per_query"]) == {"pi0", "RobustVLA"} and report["byovla_forward_passes_per_query"]["median"] >= 2
-    assert set(report["episodes"]["policy_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)"} and "estimate_with_dropped_parts" not in report
-    assert "lower bound of the published 50.6x" in (out / "inference_speed.md").read_text()
+    sequential = "BYOVLA(pi0), one pass per image"  # the published probe's cost structure, beside the batched one the evaluation runs
+    assert set(report["query_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)", sequential} and report["query_seconds"]["pi0"]["n"] == 3
+    assert set(report["ratio_per_query"]) == {"pi0", "RobustVLA", sequential} and report["byovla_forward_passes_per_query"]["median"] >= 2
+    assert report["byovla_batched_probe"] is True and report["byovla_sequential_label"] == sequential
+    assert set(report["episodes"]["policy_seconds"]) == {"pi0", "RobustVLA", "BYOVLA(pi0)", sequential} and "estimate_with_dropped_parts" not in report
+    md = (out / "inference_speed.md").read_text()
+    assert "lower bound of the published 50.6x" in md and f"| {sequential} |" in md
     assert (out / "fig4b_inference_speed.png").stat().st_size > 1000
 
 

@@ -13,10 +13,15 @@ Visually Robust" (arXiv 2410.01971). At every query of the wrapped policy:
 
    ``w = (1, 1, 1, 0, 0, 0, 0)`` (translation only), in env action units (the wrapped policy's
    actions after its postprocessor's unnormalisation: the 7-d OSC delta of LIBERO in [-1, 1]).
-   A region is sensitive when ``Delta >= 0.002``.
+   A region is sensitive when ``Delta >= 0.002``. The clean and region images go through the
+   model together, as one forward pass of batch ``N`` x images (``batched_probe``; ours: the
+   published probe runs one pass per image, which ``batched_probe=False`` keeps).
 3. **Edits.** Each sensitive background is recoloured with a random neutral (grey) colour and
    probed again (its noise probe on the recoloured frame) until its Delta is below the
-   threshold, at most ``max_recolours`` times (the lowest-Delta colour is kept). Then the union
+   threshold, at most ``max_recolours`` times (the lowest-Delta colour is kept). With
+   ``batched_probe``, all ``max_recolours`` colours are drawn and probed in one pass and the
+   first one under the threshold is kept (the same choice; the probe's draws no longer depend on
+   when the loop would have stopped). Then the union
    of the sensitive objects' masks, dilated by 10 px, is inpainted (backgrounds first, so the
    inpainting fills from the recoloured surroundings).
 4. **Action.** One final call of the wrapped policy on the edited frame (its own
@@ -56,8 +61,9 @@ import torch
 from robustvla.envs.segmentation import Region, task_regions
 from robustvla.eval.rollout import _reset_policy
 
-#: the implementation's version (part of the policy version, so of every cell key)
-BYOVLA_VERSION = 1
+#: the implementation's version (part of the policy version, so of every cell key); 2: the
+#: batched probe (its rows round differently from one pass per image, about 5e-7)
+BYOVLA_VERSION = 2
 PREFIX = "byovla:"
 
 
@@ -78,6 +84,9 @@ class BYOVLAConfig:
     # frame width the pixel sizes above (blur radius, dilation) are meant for: they are scaled by
     # width / reference_resolution (ours); None: the published pixel sizes as given, at any width
     reference_resolution: int | None = None
+    # the probe's images through the model in one batched pass (ours; an implementation choice,
+    # about 3x cheaper at cpu); False: one pass per image and a stopping recolour loop, as published
+    batched_probe: bool = True
 
     def __post_init__(self):
         if self.n_samples < 1:
@@ -118,12 +127,17 @@ def action_delta(clean: np.ndarray, perturbed: np.ndarray, weights) -> float:
 # ------------------------------------------------------------------ sampling with given noise
 def _repeat_row(row: dict, n: int) -> dict:
     """A preprocessed batch of one row as ``n`` identical rows."""
+    return _stack_rows([row], n)
+
+
+def _stack_rows(rows: list[dict], n: int) -> dict:
+    """Preprocessed batches of one row each as one batch: every row ``n`` times, in order."""
     out = {}
-    for k, v in row.items():
+    for k, v in rows[0].items():
         if isinstance(v, torch.Tensor):
-            out[k] = v.expand(n, *v.shape[1:]).contiguous()
+            out[k] = torch.cat([r[k].expand(n, *r[k].shape[1:]) for r in rows]).contiguous()
         elif isinstance(v, list):
-            out[k] = v * n
+            out[k] = [x for r in rows for x in r[k] * n]
         else:
             out[k] = v
     return out
@@ -131,20 +145,30 @@ def _repeat_row(row: dict, n: int) -> dict:
 
 class RunnerSampler:
     """``N`` chunks of a :class:`~robustvla.policies.PolicyRunner` on one observation, from
-    ``N`` given noise draws, in one forward pass of batch ``N`` (env action units)."""
+    ``N`` given noise draws, in one forward pass of batch ``N`` (env action units); several
+    observations in one pass (:meth:`many`)."""
+
+    batched = True
 
     def __init__(self, runner):
         self.runner = runner
         cfg = runner.policy.config
         self.noise_shape = (cfg.chunk_size, cfg.max_action_dim)
 
-    @torch.no_grad()
     def __call__(self, obs: dict, noise: torch.Tensor) -> np.ndarray:
-        r = self.runner
-        batch = _repeat_row(r.preprocessor(r.observation_to_batch(obs)), noise.shape[0])
+        return self.many([obs], noise)[0]
+
+    @torch.no_grad()
+    def many(self, observations: list[dict], noise: torch.Tensor) -> list[np.ndarray]:
+        """The ``N`` chunks of each observation, the same ``N`` noise draws for each, all in one
+        forward pass of batch ``N * len(observations)``."""
+        r, n = self.runner, noise.shape[0]
+        batch = _stack_rows([r.preprocessor(r.observation_to_batch(o)) for o in observations], n)
         kwargs = {"num_steps": r.num_inference_steps} if getattr(r, "num_inference_steps", None) else {}
+        noise = noise.repeat(len(observations), *([1] * (noise.dim() - 1)))
         actions = r.policy.predict_action_chunk(batch, noise=noise.to(next(r.policy.parameters()).device), **kwargs)
-        return r.postprocessor(actions).cpu().numpy().astype(np.float32)
+        out = r.postprocessor(actions).cpu().numpy().astype(np.float32)
+        return [out[i * n:(i + 1) * n] for i in range(len(observations))]
 
 
 def sampler_for(policy):
@@ -159,6 +183,8 @@ def sampler_for(policy):
 
 
 class _MethodSampler:
+    batched = False  # a policy's own sampler: one call per observation
+
     def __init__(self, policy):
         self.policy, self.noise_shape = policy, tuple(policy.noise_shape)
 
@@ -176,7 +202,7 @@ class RegionProbe:
     pixels: int
     delta: float
     sensitive: bool
-    recolours: int = 0  # re-probes of a sensitive background (each one a recolour)
+    recolours: int = 0  # re-probes of a sensitive background (each one a recolour; batched: all max_recolours at once)
     final_delta: float | None = None  # Delta of the kept recolour
 
 
@@ -185,7 +211,7 @@ class Intervention:
     """What BYOVLA did at one query (``BYOVLA.last_query``)."""
 
     probes: list[RegionProbe]
-    forward_passes: int  # model forward passes of the query, the final call included
+    forward_passes: int  # model forward passes of the query, the final call included (a batched probe pass counts once)
     edited: np.ndarray | None  # the frame the policy received (None: unedited)
     sensitive_mask: np.ndarray  # int (H, W): 1 + index into probes of a sensitive region's pixel, 0 elsewhere
     seconds: dict[str, float] = field(default_factory=dict)  # segmentation, probe, inpainting, final
@@ -214,6 +240,8 @@ class BYOVLA:
         self.blind = (not self.needs_images) if blind is None else bool(blind)
         self.n_action_steps = getattr(policy, "n_action_steps", None)
         self.sampler = None if self.blind else sampler_for(policy)
+        # the probe's images in one pass: asked for, and the sampler can (a policy's own sample_chunks cannot)
+        self.batched = bool(self.config.batched_probe and getattr(self.sampler, "batched", False))
         if not self.blind and env is None:
             raise ValueError("BYOVLA needs the episode's env: its segmentation stand-in reads the simulator")
         self.seed = int(seed)
@@ -248,9 +276,19 @@ class BYOVLA:
     def sample(self, obs: dict, image: np.ndarray, noise: torch.Tensor) -> np.ndarray:
         """The ``(N, T, A)`` executed steps of the wrapped policy's chunks for ``obs`` with the
         edited camera showing ``image`` (one forward pass of batch ``N``)."""
-        chunks = self.sampler(with_image(obs, self.config.camera, image), noise)
-        self._forwards += 1
-        return chunks[:, : self.n_action_steps] if self.n_action_steps else chunks
+        return self.sample_images(obs, [image], noise)[0]
+
+    def sample_images(self, obs: dict, images: list[np.ndarray], noise: torch.Tensor) -> list[np.ndarray]:
+        """:meth:`sample` of each image, the same noise for each: one forward pass for all of
+        them (``batched``), else one per image."""
+        observations = [with_image(obs, self.config.camera, im) for im in images]
+        if self.batched:
+            chunks = self.sampler.many(observations, noise)
+            self._forwards += 1
+        else:
+            chunks = [self.sampler(o, noise) for o in observations]
+            self._forwards += len(observations)
+        return [c[:, : self.n_action_steps] if self.n_action_steps else c for c in chunks]
 
     def _scale(self, image: np.ndarray) -> float:
         ref = self.config.reference_resolution
@@ -272,6 +310,19 @@ class BYOVLA:
         """Recolour a sensitive background and probe it again until insensitive (capped):
         ``(image, recolours, Delta of the kept colour)``."""
         cfg, best = self.config, None
+        if self.batched:  # every colour drawn and probed at once; the first under the threshold is kept
+            cands, perturbed = [], []
+            for _ in range(cfg.max_recolours):
+                grey = int(round(self.rng.uniform(*cfg.grey_range) * 255))
+                cand = image.copy()
+                cand[region.mask] = grey
+                cands.append(cand)
+                perturbed.append(self.perturb(cand, region))
+            out = self.sample_images(obs, cands + perturbed, noise)
+            deltas = [action_delta(a, b, cfg.weights) for a, b in zip(out[: len(cands)], out[len(cands):], strict=True)]
+            under = [k for k, d in enumerate(deltas) if d < cfg.threshold]
+            k = under[0] if under else int(np.argmin(deltas))
+            return cands[k], cfg.max_recolours, deltas[k]  # recolours: the colours probed, all of them
         for k in range(1, cfg.max_recolours + 1):
             grey = int(round(self.rng.uniform(*cfg.grey_range) * 255))
             cand = image.copy()
@@ -294,9 +345,9 @@ class BYOVLA:
         seconds["segmentation"] = t1 - t0
         image = np.asarray(obs["pixels"][cfg.camera])
         noise = self.draw_noise()
-        clean = self.sample(obs, image, noise)
+        clean, *perturbed = self.sample_images(obs, [image, *(self.perturb(image, r) for r in regions)], noise)
         probes = [RegionProbe(r.name, r.kind, r.pixels, d, d >= cfg.threshold)
-                  for r in regions for d in [action_delta(clean, self.sample(obs, self.perturb(image, r), noise), cfg.weights)]]
+                  for r, out in zip(regions, perturbed, strict=True) for d in [action_delta(clean, out, cfg.weights)]]
         seconds["probe"] = time.perf_counter() - t1
         edited, sensitive_mask, edit_s = image, np.zeros(image.shape[:2], np.int32), 0.0
         for i, (r, p) in enumerate(zip(regions, probes, strict=True)):

@@ -9,6 +9,10 @@ into segmentation, probe, inpainting and the final call, and the probe's noise f
 Episodes: fixed-length episodes with success hidden (a faster success flatters no one), every
 policy on the same seeds and init states.
 
+BYOVLA is timed as the evaluation runs it (its probe images in one batched forward pass) and,
+with ``sequential_probe``, also with one forward pass per probe image, as published
+(``BYOVLAConfig.batched_probe=False``): the same decisions, the published cost structure.
+
 Our BYOVLA drops its VLM, its segmenter and LaMa: the measured ratio is a lower bound of the
 published 50.6x. :func:`measure_inference_speed` adds an *estimate* of those parts only from costs
 it is given, marked as an estimate.
@@ -83,10 +87,15 @@ def time_episodes(env, policies: dict, byovla_label: str, episodes: int, episode
 
 def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None, suite: str = "libero_spatial", task: int = 0, resolution: int = 128,
                             n_action_steps: int = 5, queries: int = 10, noise_floor_pairs: int = 5, episodes: int = 0, episode_steps: int = 100,
-                            estimates: dict[str, float | None] | None = None) -> dict:
+                            estimates: dict[str, float | None] | None = None, sequential_probe: bool = True) -> dict:
     """The report (a dict, JSON-ready) for policies ``specs`` ({label: spec}) and BYOVLA around
     ``byovla_of`` (default the first). ``estimates``: seconds of the dropped parts (``vlm_seconds``
-    once per episode, ``segmenter_seconds`` per query, ``inpaint_seconds`` per edited query)."""
+    once per episode, ``segmenter_seconds`` per query, ``inpaint_seconds`` per edited query).
+    ``sequential_probe``: also time BYOVLA with one forward pass per probe image."""
+    import dataclasses
+
+    from robustvla.baselines.byovla import BYOVLA
+
     from robustvla import envs  # heavy: mujoco
 
     wrapped = byovla_of or next(iter(specs))
@@ -98,6 +107,11 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
         policies = {label: harness.make_policy(spec, env) for label, spec in specs.items()}
         byovla_label = f"BYOVLA({wrapped})"
         policies[byovla_label] = harness.make_policy(harness.BYOVLA_PREFIX + specs[wrapped], env)  # the same loaded policy inside
+        sequential_label = None
+        if sequential_probe:
+            sequential_label = f"{byovla_label}, one pass per image"
+            inner = policies[byovla_label]
+            policies[sequential_label] = BYOVLA(inner.policy, env, config=dataclasses.replace(inner.config, batched_probe=False), seed=inner.seed)
         observations = collect_observations(env, policies[wrapped], queries, n_action_steps)
         res = time_queries(env, policies, byovla_label, observations)
         b = policies[byovla_label]
@@ -106,12 +120,13 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
         report = {
             "settings": {"suite": suite, "task": task, "resolution": resolution, "n_action_steps": n_action_steps, "queries": queries,
                          "noise_floor_pairs": noise_floor_pairs, "episodes": episodes, "episode_steps": episode_steps},
-            "policies": dict(specs), "byovla_label": byovla_label,
+            "policies": dict(specs), "byovla_label": byovla_label, "byovla_sequential_label": sequential_label,
             "raw_query_seconds": res["seconds"],
             "query_seconds": {label: _quartiles(xs) for label, xs in res["seconds"].items()},
             "ratio_per_query": {label: _quartiles([bq / q for bq, q in zip(res["seconds"][byovla_label], xs, strict=True)])
                                 for label, xs in res["seconds"].items() if label != byovla_label},
             "byovla_forward_passes_per_query": _quartiles([float(f) for f in res["forwards"]]),
+            "byovla_batched_probe": b.batched,
             "byovla_split_seconds": {k: _quartiles([s[k] for s in res["splits"]]) for k in ("segmentation", "probe", "inpainting", "final")},
             "byovla_edited_queries": b.counters["byovla_edits"],
             "noise_floor_delta": {"values": floor, "threshold": b.config.threshold, "units": "env action units (7-d OSC delta in [-1, 1], after the postprocessor's unnormalisation)"},
@@ -143,11 +158,18 @@ def to_markdown(r: dict) -> str:
              "| policy | s/query median [q25, q75] | BYOVLA / policy per query, median [q25, q75] |", "|---|---|---|"]
     for label, q in r["query_seconds"].items():
         ratio = r["ratio_per_query"].get(label)
-        rtxt = f"{ratio['median']:.1f}x [{ratio['q25']:.1f}, {ratio['q75']:.1f}]" if ratio else "-"
+        d = 1 if ratio and ratio["median"] >= 1 else 2  # a ratio under 1 (batched over one pass per image) needs two decimals
+        rtxt = f"{ratio['median']:.{d}f}x [{ratio['q25']:.{d}f}, {ratio['q75']:.{d}f}]" if ratio else "-"
         lines.append(f"| {label} | {q['median']:.4f} [{q['q25']:.4f}, {q['q75']:.4f}] | {rtxt} |")
     f = r["byovla_forward_passes_per_query"]
+    probe = (f"the probe's images batched, {r['config']['n_samples']} rows each" if r.get("byovla_batched_probe")
+             else f"one pass of batch {r['config']['n_samples']} per probe image")
     lines += ["", f"{byovla_label}: forward passes per query median {f['median']:.0f} [{f['q25']:.0f}, {f['q75']:.0f}] "
-              f"(probes of batch {r['config']['n_samples']}, plus one final call); edited queries: {r['byovla_edited_queries']} of {f['n']}.", "",
+              f"({probe}, plus one final call); edited queries: {r['byovla_edited_queries']} of {f['n']}."]
+    if r.get("byovla_sequential_label"):
+        lines += ["", f"{r['byovla_sequential_label']}: the same BYOVLA with one forward pass per probe image, as published "
+                  f"(`batched_probe=False`); its ratio above is {byovla_label} over it."]
+    lines += ["",
               "| BYOVLA part | s/query median [q25, q75] |", "|---|---|"]
     for k, q in r["byovla_split_seconds"].items():
         lines.append(f"| {k} | {q['median']:.4f} [{q['q25']:.4f}, {q['q75']:.4f}] |")
