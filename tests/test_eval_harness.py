@@ -201,3 +201,44 @@ def test_one_pool_for_many_cells_matches_cell_by_cell(tmp_path):
     # the two perturbations act differently on the same episodes
     a, b = (harness.load_episodes(c, tmp_path / "pool")[0]["actions_digest"] for c in cells)
     assert a != b
+
+
+def test_a_worker_keeps_one_env_group_built_and_the_jobs_come_grouped(monkeypatch):
+    """A LIBERO env holds about 0.7 GB: a worker keeps the envs of MAX_ENV_GROUPS (suite, task,
+    settings) groups, the least recently used closed first, and a sweep's cells come grouped by
+    env so that it switches once per group."""
+    import robustvla.envs as envs_module
+
+    built, closed = [], []
+
+    class FakeEnv:
+        def __init__(self, suite, task, **kw):
+            self.name = (suite, task, len(built))
+            built.append(self.name)
+
+        def close(self):
+            closed.append(self.name)
+
+    monkeypatch.setattr(envs_module, "make", FakeEnv)
+    monkeypatch.setattr(harness, "MAX_ENV_GROUPS", 1)
+    harness._close_cached_envs()
+    es = EnvSettings(**SMALL_ENV)
+    try:
+        t0 = [harness._slot_env("libero_spatial", 0, es, slot) for slot in range(3)]
+        assert harness._slot_env("libero_spatial", 0, es, 1) is t0[1] and not closed  # the same group: reused
+        harness._slot_env("libero_spatial", 1, es, 0)
+        assert sorted(closed) == sorted(e.name for e in t0)  # another group: the first one's three envs closed
+        monkeypatch.setattr(harness, "MAX_ENV_GROUPS", 2)
+        harness._slot_env("libero_spatial", 2, es, 0)
+        assert len(closed) == 3  # two groups fit
+        harness._slot_env("libero_spatial", 1, es, 0)  # task 1 used again: task 2 is now the least recent
+        harness._slot_env("libero_spatial", 3, es, 0)
+        assert closed[-1][:2] == ("libero_spatial", 2) and len(closed) == 4
+    finally:
+        harness._close_cached_envs()
+    # a perturbation-major sweep comes task-major (each group's cells in their order)
+    cfg = SweepConfig.from_dict({"policies": ["random"], "tasks": [0, 1], "perturbations": ["action/gaussian", "observation/gaussian"], "episodes": 1, "env": SMALL_ENV, "workers": 1})
+    cells = build_cells(cfg)
+    order = [(c.task, c.perturbation) for c in harness.grouped_by_env(cells)]
+    assert order == [(0, "action/gaussian"), (0, "observation/gaussian"), (1, "action/gaussian"), (1, "observation/gaussian")], order
+    assert [c.task for c in cells] != [t for t, _ in order]  # build_cells gives them perturbation-major: the grouping did this

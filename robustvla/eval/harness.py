@@ -32,6 +32,7 @@ answers with a wrongly shaped chunk stops the sweep at once, named.
 from __future__ import annotations
 
 import contextlib
+import gc
 import hashlib
 import json
 import multiprocessing as mp
@@ -139,6 +140,13 @@ def make_policy(spec: str, env, chunk_size: int = 10):
 
 # ------------------------------------------------------------------ worker side
 _CACHE: dict = {}
+#: env groups a worker keeps built: a group is one (suite, task, env settings), its lockstep slot
+#: envs among it. Building an env of another group first closes the least recently used groups.
+#: A LIBERO env holds about 0.7 GB (4096 px textures, in the model and again in the software
+#: renderer), and 4 tasks x 4 slots per worker filled the cpu machine's 24 GiB (an OOM kill of an
+#: eval worker, 2026-12-20). ``run_cells`` orders its jobs by group, so a worker switches rarely.
+MAX_ENV_GROUPS = 1
+_GROUP_USE: dict = {}  # env group -> when it was last asked for (a counter)
 
 
 def _cached(key, build: Callable):
@@ -147,22 +155,55 @@ def _cached(key, build: Callable):
     return _CACHE[key]
 
 
-def _base_env(suite: str, task: int, env: EnvSettings):
+def _close(key) -> None:
+    obj = _CACHE.pop(key, None)
+    if obj is not None and key[0] == "env":
+        try:
+            obj.close()
+        except Exception:  # noqa: BLE001  closing is best effort
+            pass
+
+
+def _trim_heap() -> None:
+    """Give freed heap back to the OS (glibc keeps it otherwise: closed envs stayed resident)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
+def _group_env(suite: str, task: int, env: EnvSettings, slot: int = 0):
+    """The env of ``(suite, task, env)`` for lockstep slot ``slot`` (slot 0: the worker's usual
+    env), built when missing after closing the least recently used other groups beyond
+    :data:`MAX_ENV_GROUPS`."""
+    group = (suite, task, env)
+    key = ("env", *group) + ((slot,) if slot else ())
+    _GROUP_USE[group] = max(_GROUP_USE.values(), default=0) + 1
+    if key not in _CACHE:
+        built = {k[1:4] for k in _CACHE if k[0] == "env"} - {group}
+        stale = sorted(built, key=lambda g: _GROUP_USE.get(g, 0))[: max(0, len(built) + 1 - MAX_ENV_GROUPS)]
+        for k in [k for k in _CACHE if k[0] == "env" and k[1:4] in stale]:
+            _close(k)
+        if stale:
+            gc.collect()
+            _trim_heap()
     from robustvla import envs  # heavy: mujoco
 
-    return _cached(("env", suite, task, env), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
-                                                                 physics=env.physics, msaa=env.msaa))
+    return _cached(key, lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
+                                          physics=env.physics, msaa=env.msaa))
+
+
+def _base_env(suite: str, task: int, env: EnvSettings):
+    return _group_env(suite, task, env)
 
 
 def _close_cached_envs() -> None:
     """Free what a preflight built in this process (envs closed, policies dropped)."""
     for key in list(_CACHE):
-        obj = _CACHE.pop(key)
-        if key[0] == "env":
-            try:
-                obj.close()
-            except Exception:  # noqa: BLE001  closing is best effort
-                pass
+        _close(key)
+    _GROUP_USE.clear()
 
 
 def _init_worker(threads: int) -> None:
@@ -238,6 +279,16 @@ def _steps_in_lockstep(spec: str) -> bool:
     return type(runner) is PolicyRunner and not hasattr(runner.policy, "last_query_counters")
 
 
+def grouped_by_env(cells: list[Cell]) -> list[Cell]:
+    """``cells`` grouped by env (suite, task, settings), the groups in order of first appearance
+    and each group's cells in their order: a worker then keeps one group's envs built at a time
+    (:data:`MAX_ENV_GROUPS`). A cell's episodes do not depend on the order cells run in."""
+    first: dict = {}
+    for cell in cells:
+        first.setdefault((cell.suite, cell.task, cell.env), len(first))
+    return sorted(cells, key=lambda c: first[(c.suite, c.task, c.env)])
+
+
 def _episode_blocks(indices: list[int], size: int) -> list[tuple[int, ...]]:
     """``indices`` in order, in blocks of ``size`` (the last one may be shorter)."""
     return [tuple(indices[i : i + size]) for i in range(0, len(indices), size)]
@@ -245,12 +296,7 @@ def _episode_blocks(indices: list[int], size: int) -> list[tuple[int, ...]]:
 
 def _slot_env(suite: str, task: int, env: EnvSettings, slot: int):
     """The env of lockstep slot ``slot`` (slot 0 is the worker's usual env)."""
-    if slot == 0:
-        return _base_env(suite, task, env)
-    from robustvla import envs  # heavy: mujoco
-
-    return _cached(("env", suite, task, env, slot), lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
-                                                                       physics=env.physics, msaa=env.msaa))
+    return _group_env(suite, task, env, slot)
 
 
 def _lockstep_policy(spec: str, envs: list, batch_size: int):
@@ -524,7 +570,7 @@ def run_cells(
         raise ValueError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     root = Path(root)
     archived = archive_dir(profile) if archive is True else (Path(archive) if archive else None)
-    by_key = {cell.key: cell for cell in cells}  # a cell given twice runs once
+    by_key = {cell.key: cell for cell in grouped_by_env(cells)}  # a cell given twice runs once
     jobs, job_cells, remaining = [], [], {}
     for cell in by_key.values():
         folder = cell_dir(cell, root)
