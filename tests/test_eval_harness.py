@@ -242,3 +242,20 @@ def test_a_worker_keeps_one_env_group_built_and_the_jobs_come_grouped(monkeypatc
     order = [(c.task, c.perturbation) for c in harness.grouped_by_env(cells)]
     assert order == [(0, "action/gaussian"), (0, "observation/gaussian"), (1, "action/gaussian"), (1, "observation/gaussian")], order
     assert [c.task for c in cells] != [t for t, _ in order]  # build_cells gives them perturbation-major: the grouping did this
+
+
+@pytest.mark.slow
+def test_closing_a_workers_env_closes_the_distractor_scenes_built_on_it():
+    """An irrelevant-objects cell builds a distractor scene (a LIBERO env of its own) on each
+    slot env; evicting the slot env closes its scene too, so a worker's memory stays bounded."""
+    from robustvla import perturbations as P
+    from robustvla.envs.distractors import OBJECTS, AddDistractors
+
+    harness._close_cached_envs()
+    try:
+        base = harness._slot_env("libero_spatial", 0, EnvSettings(**SMALL_ENV), 0)
+        scene = AddDistractors(base, P.make(OBJECTS)).unwrapped
+        assert scene._rs is not None and scene is not base
+    finally:
+        harness._close_cached_envs()
+    assert scene._rs is None

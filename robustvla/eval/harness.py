@@ -156,9 +156,14 @@ def _cached(key, build: Callable):
 
 
 def _close(key) -> None:
+    """Drop a cached object; an env is closed with the distractor scenes built on it (each one a
+    LIBERO env of its own, about as large)."""
     obj = _CACHE.pop(key, None)
     if obj is not None and key[0] == "env":
+        from robustvla.envs.distractors import close_scenes  # heavy: mujoco (loaded: the env exists)
+
         try:
+            close_scenes(obj)
             obj.close()
         except Exception:  # noqa: BLE001  closing is best effort
             pass
@@ -204,6 +209,8 @@ def _close_cached_envs() -> None:
     for key in list(_CACHE):
         _close(key)
     _GROUP_USE.clear()
+    gc.collect()
+    _trim_heap()
 
 
 def _init_worker(threads: int) -> None:
