@@ -167,7 +167,9 @@ def test_reproduce_from_committed_rebuilds_what_has_data_and_skips_the_rest(tmp_
     out = capsys.readouterr().out
     assert "00_quickstart: skipped" in out and "01_perturbations: skipped" in out and "02_noise_sweep: skipped (no committed data yet" in out
     assert "04_table1: rebuilt table1.md, table1.png" in out
-    assert "| action/gaussian | 0% [0, 79] | 100% [21, 100] |" in (tmp_path / "smoke" / "table1.md").read_text()
+    report = (tmp_path / "smoke" / "table1.md").read_text()
+    assert "| action/gaussian | 0% [0, 79] | 100% [21, 100] |" in report
+    assert "No other method evaluated: only the control and RobustVLA." in report and "RobustVLA not evaluated" not in report
     assert (tmp_path / "smoke" / "table1.png").stat().st_size > 1000
 
 

@@ -205,7 +205,7 @@ Budget check (enough when, between the last two blocks, L_in and L_out change by
 
 ## {stats.robust or 'RobustVLA'} against every other method (pooled)
 
-{pooled_markdown(stats.versus_robust, 'RobustVLA comparison (RobustVLA not evaluated)')}
+{pooled_markdown(stats.versus_robust, 'RobustVLA comparison (RobustVLA not evaluated)' if stats.robust is None else 'other method evaluated: only the control and ' + stats.robust)}
 
 ## Seed to seed (second training seed minus the first)
 
