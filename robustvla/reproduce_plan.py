@@ -32,11 +32,11 @@ from robustvla.robust.run_lookup import matching_runs, training_runs
 EVAL_EPISODES_PER_MIN = 15.0  # Table 1 sweep, 2 workers, one pool per sweep: about 8 s per episode (reports/cpu/benchmarks.md)
 TRAIN_STEPS_PER_S = 6.0  # pi0 small at batch 64: 20,000 steps in 55.1 min (reports/cpu/baseline.md)
 ROBUST_TRAIN_STEPS_PER_S = 1.09  # a robustvla fine-tune step, 4.2x a baseline step (reports/cpu/benchmarks.md); used for every non-baseline method
-# BYOVLA episodes: its probe adds (44.4 - 1.27) / 100 = 0.43 s per env step on one core (Fig. 4b,
-# reports/cpu/inference_speed.md: 100-step episodes, BYOVLA(pi0) against pi0). An episode of about
-# 160 steps (the suite's 220-step limit for failures, about 100 for successes) then takes about
-# 8 + 0.43 * 160 = 77 s per worker: 2 workers give about 1.6 episodes/min.
-BYOVLA_EPISODES_PER_MIN = 1.6
+# BYOVLA episodes: its batched probe adds (14.21 - 0.86) / 100 = 0.13 s per env step on one core
+# (Fig. 4b, reports/cpu/inference_speed.md, 2026-12-20: 100-step episodes, BYOVLA(pi0) against pi0).
+# Table 1's cpu episodes average 179 steps (pi0 and RobustVLA, 2026-12-20), so about
+# 8 + 0.13 * 179 = 32 s per worker: 2 workers give about 3.7 episodes/min.
+BYOVLA_EPISODES_PER_MIN = 3.7
 UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for BYOVLA around a policy not trained yet
 DEMO_EPISODES_PER_MIN = 4.0  # scripted demos generated, rendered and written: about 50 min for 200 episodes
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)

@@ -2,7 +2,17 @@
 
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
+
+
+def _tick(label: str) -> str:
+    return "\n".join(textwrap.wrap(label, 14))
+
+
+def _lines(parts: list[str]) -> str:
+    return "\n".join(parts)
 
 
 def inference_speed_figure(report: dict, title: str | None = None):
@@ -18,14 +28,14 @@ def inference_speed_figure(report: dict, title: str | None = None):
     episodes = report.get("episodes")
     fig, axes = plt.subplots(1, 3 if episodes else 2, figsize=(12 if episodes else 8.5, 3.4))
     ax = axes[0]
-    box = ax.boxplot([raw[k] for k in labels], tick_labels=[k.replace("BYOVLA(", "BYOVLA\n(") for k in labels], patch_artist=True, widths=0.5)
+    box = ax.boxplot([raw[k] for k in labels], tick_labels=[_tick(k) for k in labels], patch_artist=True, widths=0.5)
     for patch, c in zip(box["boxes"], colors):
         patch.set_facecolor(c)
         patch.set_alpha(0.7)
     ax.set_yscale("log")
     ax.set_ylabel("seconds per query")
-    ratios = ", ".join(f"{v['median']:.1f}x {k}" for k, v in report["ratio_per_query"].items())
-    ax.set_title(f"BYOVLA / policy per query: {ratios}", fontsize=7)
+    ratios = _lines([f"{v['median']:.2g}x {k}" for k, v in report["ratio_per_query"].items()])
+    ax.set_title(f"BYOVLA / policy per query:\n{ratios}", fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     split = report["byovla_split_seconds"]
     parts = list(split)
@@ -46,9 +56,9 @@ def inference_speed_figure(report: dict, title: str | None = None):
         err = np.vstack([med - [v["q25"] for v in secs.values()], [v["q75"] for v in secs.values()] - med])
         axes[2].bar(x, med, color=colors[: len(secs)], alpha=0.8)
         axes[2].errorbar(x, med, yerr=np.clip(err, 0, None), fmt="none", ecolor="black", capsize=3)
-        axes[2].set_xticks(x, [k.replace("BYOVLA(", "BYOVLA\n(") for k in secs], fontsize=7)
+        axes[2].set_xticks(x, [_tick(k) for k in secs], fontsize=7)
         axes[2].set_ylabel(f"policy seconds per {episodes['episode_steps']}-step episode")
-        axes[2].set_title("; ".join(f"BYOVLA / {k}: {v['median']:.1f}x" for k, v in episodes["ratio"].items()), fontsize=7)
+        axes[2].set_title(_lines([f"BYOVLA / {k}: {v['median']:.2g}x" for k, v in episodes["ratio"].items()]), fontsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
