@@ -146,3 +146,27 @@ def test_rendering_does_not_change_the_physics(spatial_env):
         trajectories.append([env.step(a)[0]["agent_pos"] for a in actions])
     env.render_every = 1
     np.testing.assert_array_equal(np.array(trajectories[0]), np.array(trajectories[1]))
+
+
+def test_closing_one_env_leaves_another_envs_frames_unchanged():
+    """Closing an env frees its GL objects in its own context, not in the context current at
+    garbage collection (another live env's, whose frames would then change)."""
+    import gc
+
+    import robustvla.envs as envs
+
+    a = envs.make("libero_spatial", task=0, resolution=64)
+    try:
+        obs, _ = a.reset(seed=0, options={"init_state": 0})
+        state = a.get_sim_state()
+        b = envs.make("libero_spatial", task=1, resolution=64)
+        b.reset(seed=0, options={"init_state": 0})
+        before = a.render_cameras()  # a's context is current
+        b.close()
+        del b
+        gc.collect()
+        a.set_sim_state(state)
+        after = a.render_cameras()
+        assert all(np.array_equal(before[k], after[k]) for k in before)
+    finally:
+        a.close()

@@ -383,6 +383,14 @@ class LiberoEnv(SimCameraEnv, gym.Env):
 
     def close(self):
         if getattr(self, "_rs", None) is not None:
+            ctx = getattr(self.sim, "_render_context_offscreen", None)
+            if ctx is not None:
+                # free the render context's GL objects in its own GL context now: robosuite leaves
+                # them to the garbage collector, whose MjrContext.free() then deletes those ids in
+                # whatever context is current, another live env's (whose frames then come out wrong)
+                ctx.gl_ctx.make_current()
+                ctx.con.free()
+                ctx.gl_ctx.free()
             self._rs.close()
             self._rs = None
 
