@@ -28,7 +28,18 @@ def _args(data, **kw) -> TrainArgs:
     return TrainArgs(**{**dict(dataset=str(data), size="tiny", steps=4, batch_size=8, checkpoint_every=2, log_every=1, warmup_steps=1, profile="smoke"), **kw})
 
 
-def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_their_key(tmp_path, monkeypatch):
+def _exported_run(tmp_path, monkeypatch, db: str = "there.db"):
+    """A 2-step run on 2 fake episodes, trained into store ``db`` and exported: (run, bundle folder)."""
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=2, length=16, resolution=64)
+    _use_store(tmp_path / db, monkeypatch)
+    run = train(_args(data, steps=2), progress=False, out_dir=tmp_path / "run")
+    return run, export_run(run.run_id, tmp_path / "bundles")
+
+
+def _exported_pair(tmp_path, monkeypatch):
+    """A baseline and its RobustVLA fine-tune, trained in store here.db and exported, with an empty
+    store elsewhere.db standing for a fresh machine: (data, base, tune, bundles, (base folder, tune folder))."""
     data = tmp_path / "fake"
     make_fake_dataset(data, episodes=3, length=20, resolution=64)
     _use_store(tmp_path / "here.db", monkeypatch)
@@ -37,7 +48,11 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
     base = train(_args(data), progress=False, out_dir=tmp_path / "base")
     tune = train(_args(data, steps=2, method="robustvla", init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
     bundles = tmp_path / "bundles"
-    b_base, b_tune = export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+    return data, base, tune, bundles, (export_run(base.run_id, bundles), export_run(tune.run_id, bundles))
+
+
+def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_their_key(tmp_path, monkeypatch):
+    data, base, tune, bundles, (b_base, b_tune) = _exported_pair(tmp_path, monkeypatch)
     assert export_run(base.run_id, bundles) == b_base  # exporting again leaves it as it is
     meta = read_bundle(b_base)
     assert meta["run_id"] == base.run_id and "model.safetensors" in meta["files"] and gzip.open(b_base / "metrics.csv.gz", "rt").read().count("train/loss") == 4
@@ -68,11 +83,7 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
 
 
 def test_a_damaged_or_foreign_bundle_is_named_and_not_imported(tmp_path, monkeypatch):
-    data = tmp_path / "fake"
-    make_fake_dataset(data, episodes=2, length=16, resolution=64)
-    _use_store(tmp_path / "mlflow.db", monkeypatch)
-    run = train(_args(data, steps=2), progress=False, out_dir=tmp_path / "run")
-    folder = export_run(run.run_id, tmp_path / "bundles")
+    _, folder = _exported_run(tmp_path, monkeypatch)
     weights = folder / "pretrained_model" / "model.safetensors"
     weights.write_bytes(weights.read_bytes()[:-8] + b"\0" * 8)
     with pytest.raises(BundleError, match=r"changed since export: \['model.safetensors'\]"):
@@ -89,15 +100,7 @@ def test_a_committed_run_on_another_machines_demonstrations_is_reused_only_when_
     (the pipeline's default) the imported bundle is reused and both datasets are named; its
     fine-tune then keeps its key. Without it, or for a run that was not imported, or for
     demonstrations of another config (other episode count), the run trains anew."""
-    data = tmp_path / "fake"
-    make_fake_dataset(data, episodes=3, length=20, resolution=64)
-    _use_store(tmp_path / "here.db", monkeypatch)
-    mlflow.search_experiments()
-    shutil.copy(tmp_path / "here.db", tmp_path / "elsewhere.db")
-    base = train(_args(data), progress=False, out_dir=tmp_path / "base")
-    tune = train(_args(data, steps=2, method="robustvla", init_from=f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
-    bundles = tmp_path / "bundles"
-    export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+    _, base, _, bundles, _ = _exported_pair(tmp_path, monkeypatch)
     other = tmp_path / "fake_other_machine"
     make_fake_dataset(other, episodes=3, length=19, resolution=64)  # one frame shorter per episode
     # on the machine that trained it, a local run on other demonstrations is never reused
@@ -156,11 +159,7 @@ def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstratio
 
 
 def test_a_bundle_written_before_gzip_imports_its_metric_history(tmp_path, monkeypatch):
-    data = tmp_path / "fake"
-    make_fake_dataset(data, episodes=2, length=16, resolution=64)
-    _use_store(tmp_path / "there.db", monkeypatch)
-    run = train(_args(data, steps=2), progress=False, out_dir=tmp_path / "run")
-    folder = export_run(run.run_id, tmp_path / "bundles")
+    run, folder = _exported_run(tmp_path, monkeypatch)
     (folder / "metrics.csv").write_text(gzip.open(folder / "metrics.csv.gz", "rt").read())  # the older layout
     (folder / "metrics.csv.gz").unlink()
     _use_store(tmp_path / "here.db", monkeypatch)

@@ -42,7 +42,7 @@ class ScriptedPolicy:
 @pytest.fixture()
 def small_env(monkeypatch):
     """Pendulum instead of LIBERO; every policy spec builds a :class:`ScriptedPolicy`."""
-    monkeypatch.setattr(harness, "_base_env", lambda suite, task, env: gym.make("Pendulum-v1").unwrapped)
+    monkeypatch.setattr(harness, "_group_env", lambda suite, task, env, slot=0: gym.make("Pendulum-v1").unwrapped)
     monkeypatch.setattr(harness, "make_policy", lambda spec, env, chunk_size=10: ScriptedPolicy())
     monkeypatch.setattr(ScriptedPolicy, "broken", True)
 

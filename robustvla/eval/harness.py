@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import hashlib
+import itertools
 import json
 import multiprocessing as mp
 import os
@@ -146,7 +147,8 @@ _CACHE: dict = {}
 #: renderer), and 4 tasks x 4 slots per worker filled the cpu machine's 24 GiB (an OOM kill of an
 #: eval worker, 2026-12-20). ``run_cells`` orders its jobs by group, so a worker switches rarely.
 MAX_ENV_GROUPS = 1
-_GROUP_USE: dict = {}  # env group -> when it was last asked for (a counter)
+_GROUP_USE: dict = {}  # env group -> when it was last asked for (a tick of _GROUP_TICK)
+_GROUP_TICK = itertools.count(1)
 
 
 def _cached(key, build: Callable):
@@ -185,7 +187,7 @@ def _group_env(suite: str, task: int, env: EnvSettings, slot: int = 0):
     :data:`MAX_ENV_GROUPS`."""
     group = (suite, task, env)
     key = ("env", *group) + ((slot,) if slot else ())
-    _GROUP_USE[group] = max(_GROUP_USE.values(), default=0) + 1
+    _GROUP_USE[group] = next(_GROUP_TICK)
     if key not in _CACHE:
         built = {k[1:4] for k in _CACHE if k[0] == "env"} - {group}
         stale = sorted(built, key=lambda g: _GROUP_USE.get(g, 0))[: max(0, len(built) + 1 - MAX_ENV_GROUPS)]
@@ -198,10 +200,6 @@ def _group_env(suite: str, task: int, env: EnvSettings, slot: int = 0):
 
     return _cached(key, lambda: envs.make(suite, task=task, resolution=env.resolution, lite=env.lite, fast_visuals=env.fast_visuals,
                                           physics=env.physics, msaa=env.msaa))
-
-
-def _base_env(suite: str, task: int, env: EnvSettings):
-    return _group_env(suite, task, env)
 
 
 def _close_cached_envs() -> None:
@@ -230,7 +228,7 @@ def run_episode(cell_params: dict, index: int, record_path: str | None = None) -
     out = {"index": index, "init_state": init_state, "seed": seed}
     t0 = time.perf_counter()
     try:
-        base = _base_env(cell.suite, cell.task, cell.env)
+        base = _group_env(cell.suite, cell.task, cell.env)
         perts = spec.build(seed)
         out["perturbations"] = "+".join(p.name for p in perts) or "clean"
         env = PerturbedEnv(base, perts)
@@ -389,7 +387,7 @@ def preflight_policies(cells: list[Cell]) -> None:
         try:
             learned = spec not in ("expert", "random") and not spec.startswith(BYOVLA_PREFIX)
             policy = make_policy(spec, None) if learned else None  # a load failure before any env is built
-            base = _base_env(cell.suite, cell.task, cell.env)
+            base = _group_env(cell.suite, cell.task, cell.env)
             env = PerturbedEnv(base, [])
             policy = policy or make_policy(spec, env)
             base.render_every = cell.env.n_action_steps if getattr(policy, "needs_images", True) else 10**9
