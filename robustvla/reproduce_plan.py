@@ -29,14 +29,16 @@ from robustvla.profiles import Profile, get_profile
 from robustvla.robust.run_lookup import matching_runs, training_runs
 
 # Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
-EVAL_EPISODES_PER_MIN = 15.0  # Table 1 sweep, 2 workers, one pool per sweep: about 8 s per episode (reports/cpu/benchmarks.md)
+EVAL_EPISODES_PER_MIN = 16.0  # Table 1's cpu sweep, 2 workers, 4 envs each in lockstep: 1,440 episodes written 04:14-05:44 UTC (2026-12-20)
 TRAIN_STEPS_PER_S = 6.0  # pi0 small at batch 64: 20,000 steps in 55.1 min (reports/cpu/baseline.md)
 ROBUST_TRAIN_STEPS_PER_S = 1.09  # a robustvla fine-tune step, 4.2x a baseline step (reports/cpu/benchmarks.md); used for every non-baseline method
-# BYOVLA episodes: its batched probe adds (14.21 - 0.86) / 100 = 0.13 s per env step on one core
-# (Fig. 4b, reports/cpu/inference_speed.md, 2026-12-20: 100-step episodes, BYOVLA(pi0) against pi0).
-# Table 1's cpu episodes average 179 steps (pi0 and RobustVLA, 2026-12-20), so about
-# 8 + 0.13 * 179 = 32 s per worker: 2 workers give about 3.7 episodes/min.
-BYOVLA_EPISODES_PER_MIN = 3.7
+# BYOVLA episodes, measured on Table 1's cpu BYOVLA column (2026-12-20): 45 s of worker time per
+# episode (192 steps on average; Fig. 4b's probe cost, 0.13 s per step, predicted 32 s), so
+# 2 workers give about 2.6 episodes/min.
+BYOVLA_EPISODES_PER_MIN = 2.6
+# Full visuals and full rendering (the render check's full-scene cells): 33 s of worker time per
+# episode on Table 1's cpu render check (120 episodes, 2026-12-20), about 3.6 episodes/min.
+FULL_SCENE_EPISODES_PER_MIN = 3.6
 UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for BYOVLA around a policy not trained yet
 DEMO_EPISODES_PER_MIN = 4.0  # scripted demos generated, rendered and written: about 50 min for 200 episodes
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
@@ -54,12 +56,13 @@ class Item:
     steps_per_s: float = TRAIN_STEPS_PER_S
     episodes: int = 0  # evaluation episodes still to run (BYOVLA's among them)
     minutes: float = 0.0  # fixed cost (env building, rendering)
-    byovla_episodes: int = 0  # of ``episodes``, those of a BYOVLA policy (its probe makes them about 9x dearer)
+    byovla_episodes: int = 0  # of ``episodes``, those of a BYOVLA policy (its probe makes them about 6x dearer)
+    episodes_per_min: float = EVAL_EPISODES_PER_MIN  # the rate of the other episodes (the full scene's is lower)
 
     @property
     def hours(self) -> float:
         plain = self.episodes - self.byovla_episodes
-        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + plain / EVAL_EPISODES_PER_MIN
+        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + plain / self.episodes_per_min
                 + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN + self.minutes) / 60
 
 
@@ -131,8 +134,9 @@ def _cells_item(what: str, cfg: SweepConfig) -> Item:
     n_cells = len(cells) + n_untrained * per_policy // cfg.episodes
     byovla_done = sum(d for d, c in zip(done, cells) if c.policy.startswith(BYOVLA_PREFIX))
     byovla_total = per_policy * sum(1 for p in cfg.policies if p is not None and p.startswith(BYOVLA_PREFIX))
+    full_scene = not (cfg.env.fast_visuals and cfg.env.lite)
     return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done),
-                byovla_episodes=byovla_total - byovla_done)
+                byovla_episodes=byovla_total - byovla_done, episodes_per_min=FULL_SCENE_EPISODES_PER_MIN if full_scene else EVAL_EPISODES_PER_MIN)
 
 
 def _sweep(build, policies: list[str | None]) -> SweepConfig:
@@ -349,7 +353,7 @@ def format_plan(plans: list[NotebookPlan], profile: str) -> str:
         f"{sum(i.episodes for i in items):,} evaluation episodes to compute, {_duration(sum(i.hours for i in items))} on this machine"
         f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
         f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min, "
-        f"{BYOVLA_EPISODES_PER_MIN:g} BYOVLA episodes/min (its probe, Fig. 4b); "
+        f"{BYOVLA_EPISODES_PER_MIN:g} BYOVLA episodes/min (its probe), {FULL_SCENE_EPISODES_PER_MIN:g} full-scene episodes/min; "
         "a cell two notebooks share, such as Table 1's clean cell of pi0, is counted in each: the episode total is an upper bound)"
     )
     return "\n".join(lines)

@@ -141,9 +141,14 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     # BYOVLA's episodes are counted apart, at their own (probe-bound) rate: its Table 1 column, its mixed cell
     assert "0/108 episodes (6 policies not trained yet); to do: 108 evaluation episodes (18 of them BYOVLA's)" in out
     assert "0/3 episodes (3 policies not trained yet); to do: 3 evaluation episodes (1 of them BYOVLA's)" in out
-    from robustvla.reproduce_plan import BYOVLA_EPISODES_PER_MIN, EVAL_EPISODES_PER_MIN, Item
+    from robustvla.eval.render_check import FULL_LABEL, TABLE1_LABEL, render_check_configs
+    from robustvla.reproduce_plan import BYOVLA_EPISODES_PER_MIN, EVAL_EPISODES_PER_MIN, FULL_SCENE_EPISODES_PER_MIN, Item, _cells_item
 
     assert Item("x", "y", episodes=10, byovla_episodes=4).hours * 60 == pytest.approx(6 / EVAL_EPISODES_PER_MIN + 4 / BYOVLA_EPISODES_PER_MIN)
+    # the render check's full-scene cells are counted at the full scene's (lower) rate, its Table 1 cells at the plain one
+    scenes = {label: _cells_item(label, cfg) for label, cfg in render_check_configs("smoke", "random").items()}
+    assert scenes[FULL_LABEL].episodes_per_min == FULL_SCENE_EPISODES_PER_MIN < EVAL_EPISODES_PER_MIN == scenes[TABLE1_LABEL].episodes_per_min
+    assert scenes[FULL_LABEL].hours * 60 == pytest.approx(scenes[FULL_LABEL].episodes / FULL_SCENE_EPISODES_PER_MIN) and scenes[FULL_LABEL].episodes == 3
     # the fine-tunes 07, 08, 09, 11 and 12 share with 04_table1 counted once; 09 adds two eps models and the held-out demos,
     # 05 and 06 two backbone baselines (20 steps) with their controls and RobustVLA(OpenVLA-style) (4 steps)
     assert "total: 5 demo episodes, 168 training steps and 289 evaluation episodes to compute" in out  # 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
