@@ -83,6 +83,40 @@ def test_an_episodes_chunks_depend_on_the_batch_size_only(small_policy):
     assert not np.allclose(ref[11][0], ref[33][0], atol=1e-3)  # episodes do not share noise or inputs
 
 
+def test_queries_under_inference_mode_are_the_no_grad_queries_bit_for_bit(small_policy):
+    """The query entry points run under ``torch.inference_mode``; the chunks equal those under
+    ``torch.no_grad`` (what they ran under before), alone and batched, so no cell changes."""
+    runner, _ = small_policy
+    for seed in EPISODES:
+        runner.reset(seed=seed)
+        with torch.no_grad():
+            want = [PolicyRunner.select_chunk.__wrapped__(runner, o) for o in EPISODES[seed]]
+        assert all(np.array_equal(g, w) for g, w in zip(_alone(runner, seed), want, strict=True))
+    b = BatchedRunner(runner, 4)
+    for slot, seed in enumerate(EPISODES):
+        b.reset_episode(slot, seed)
+    with torch.no_grad():
+        want = BatchedRunner.select_chunks.__wrapped__(b, {slot: EPISODES[seed][0] for slot, seed in enumerate(EPISODES)})
+    assert all(np.array_equal(_batched(runner, 4, list(EPISODES))[seed][0], want[slot]) for slot, seed in enumerate(EPISODES))
+
+
+def test_an_instruction_first_embedded_by_a_query_still_trains(small_policy):
+    """The text encoder's process-wide cache is filled inside an inference-mode query; what it
+    gives later, outside that mode, is a normal tensor (``encode`` stacks its cached rows), so a
+    training step on that instruction can back-propagate through it."""
+    from robustvla.policies.text_encoder import get_text_encoder
+
+    runner, _ = small_policy
+    task = "a sentence no test embedded before the query 7f3c"
+    runner.reset(seed=0)
+    runner.select_chunk(_obs(0, task))
+    cached = get_text_encoder().encode(task)
+    assert not cached.is_inference()
+    proj = torch.nn.Linear(cached.shape[-1], 2)
+    proj(cached).sum().backward()  # raises for an inference tensor ("cannot be saved for backward")
+    assert proj.weight.grad is not None and proj.weight.grad.abs().sum() > 0
+
+
 def test_lockstep_rollout_ends_each_episode_on_its_own():
     import gymnasium as gym
 

@@ -158,7 +158,7 @@ class RunnerSampler:
     def __call__(self, obs: dict, noise: torch.Tensor) -> np.ndarray:
         return self.many([obs], noise)[0]
 
-    @torch.no_grad()
+    @torch.inference_mode()  # bit-identical to no_grad, with less per-op bookkeeping (benchmarks/query_grad_mode.py)
     def many(self, observations: list[dict], noise: torch.Tensor) -> list[np.ndarray]:
         """The ``N`` chunks of each observation, the same ``N`` noise draws for each, all in one
         forward pass of batch ``N * len(observations)``."""

@@ -51,7 +51,7 @@ class BatchedRunner:
             raise ValueError(f"episode slot {slot} is outside a batch of {self.batch_size}")
         self.generators[slot] = torch.Generator().manual_seed(int(seed))
 
-    @torch.no_grad()
+    @torch.inference_mode()  # bit-identical to no_grad, with less per-op bookkeeping (benchmarks/query_grad_mode.py)
     def select_chunks(self, observations: dict[int, dict]) -> dict[int, np.ndarray]:
         """``{episode: observation}`` of the episodes that query now -> ``{episode: (H, A) chunk}``."""
         r, cfg = self.runner, self.runner.policy.config

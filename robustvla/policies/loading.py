@@ -65,7 +65,7 @@ class PolicyRunner:
         batch["task"] = obs.get("task", "")
         return batch
 
-    @torch.no_grad()
+    @torch.inference_mode()  # bit-identical to no_grad, with less per-op bookkeeping (benchmarks/query_grad_mode.py)
     def select_chunk(self, obs: dict) -> np.ndarray:
         batch = self.preprocessor(self.observation_to_batch(obs))
         cfg = self.policy.config
