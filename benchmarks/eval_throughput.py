@@ -20,12 +20,24 @@ init states on both paths; they run to ``--steps`` (the policy is untrained)::
     .venv/bin/python benchmarks/eval_throughput.py --paths [--cell-episodes 4] [--steps 150] [--envs-per-worker 4 5 10]
 
 ``--envs-per-worker`` measures the new path at each block size given, in the same run.
+
+``--before <checkout>`` runs the previous path with the code of an older commit instead (a
+``git worktree`` of the commit before the throughput work), in a child process whose
+``PYTHONPATH`` is that checkout, so that everything that path ran then (its control loop, one env
+per worker, its policy query) is measured, not today's code in yesterday's settings::
+
+    git worktree add --detach /tmp/rvla-before 36b300b
+    .venv/bin/python benchmarks/eval_throughput.py --paths --before /tmp/rvla-before [--cell-episodes 10 --steps 150]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import platform
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -67,6 +79,8 @@ def main() -> None:
     ap.add_argument("--paths", action="store_true", help="compare the previous and the new evaluation path on Table 1's cell mix (only)")
     ap.add_argument("--envs-per-worker", type=int, nargs="+", default=None, metavar="N",
                     help="with --paths: the new path at each of these lockstep block sizes (default: the cpu profile's)")
+    ap.add_argument("--before", type=Path, default=None, metavar="CHECKOUT",
+                    help="with --paths: run the previous path with this older checkout's code (a child process)")
     args = ap.parse_args()
     if args.paths:
         compare_paths(args)
@@ -135,6 +149,47 @@ def cpu_ticks() -> tuple[int, int]:
     return fields[7], sum(fields)
 
 
+BEFORE_CHILD = r"""
+import importlib.util, json, sys, time
+from pathlib import Path
+suite, task, n, steps, size, res, root = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]), sys.argv[5], int(sys.argv[6]), Path(sys.argv[7])
+spec = importlib.util.spec_from_file_location("before_bench", "benchmarks/eval_throughput.py")
+bench = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(bench)
+import robustvla
+from robustvla.eval.harness import load_episodes, run_cells
+from robustvla.eval.specs import Cell, EnvSettings
+from robustvla.perturbations import names
+from robustvla.policies import policy_version
+ckpt = bench.make_checkpoint(root / "ckpt", size, res)
+env = EnvSettings(resolution=res, lite=True, fast_visuals=True, n_action_steps=5, max_steps=steps)
+rows = ["clean", *names()]
+cells = [Cell(str(ckpt), policy_version(ckpt), suite, task, p, episodes=n, base_seed=0, env=env) for p in rows]
+t0 = time.perf_counter()
+run_cells(cells, root / "results", workers=2, log_mlflow=False, progress=False)
+wall = time.perf_counter() - t0
+outcome = lambda e: e.get("outcome") or ("error" if e.get("error") else "success" if e.get("success") else "failure")  # older records lack "outcome"
+eps = [{"seed": e["seed"], "init_state": e["init_state"], "length": e["length"], "outcome": outcome(e)} for c in cells for e in load_episodes(c, root / "results")]
+print(json.dumps({"wall": wall, "rows": rows, "episodes": eps, "code": str(Path(robustvla.__file__).parent.parent)}))
+"""
+
+
+def run_before(args, rows: list[str], root: Path) -> tuple[float, float, list[dict]]:
+    """The previous path with the code of ``args.before``, in a child process: (wall s, CPU s of
+    the child and its workers, episodes)."""
+    code = args.before.resolve()
+    env = {**os.environ, "PYTHONPATH": str(code)}
+    c0 = cpu_seconds()
+    out = subprocess.run([sys.executable, "-c", BEFORE_CHILD, args.suite, str(args.task), str(args.cell_episodes), str(args.steps), args.size,
+                          str(args.resolution), str(root)], env=env, cwd=code, capture_output=True, text=True, check=False)  # cwd: python -c puts it first on sys.path
+    if out.returncode:
+        raise SystemExit(f"the previous path with {code} failed:\n{out.stderr[-3000:]}")
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if Path(got["code"]) != code or got["rows"] != rows:
+        raise SystemExit(f"the child ran {got['code']} on rows {got['rows']}; expected {code} on {rows}")
+    return got["wall"], cpu_seconds() - c0, got["episodes"]
+
+
 def compare_paths(args) -> None:
     """Table 1's cell mix through the previous and the new path, episodes per core-hour."""
     import dataclasses
@@ -148,7 +203,8 @@ def compare_paths(args) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="rvla-evalpaths-"))
     ckpt = make_checkpoint(tmp / "ckpt", args.size, args.resolution)
     new = EnvSettings(**{**profile_env("cpu"), "resolution": args.resolution, "max_steps": args.steps})
-    paths = {"previous (robosuite loop, 1 env/worker)": dataclasses.replace(new, physics="robosuite", envs_per_worker=1)}
+    previous = f"previous ({args.before.name} code: robosuite loop, 1 env/worker)" if args.before else "previous (robosuite loop, 1 env/worker)"
+    paths = {previous: None if args.before else dataclasses.replace(new, physics="robosuite", envs_per_worker=1)}
     for n in args.envs_per_worker or [new.envs_per_worker]:
         paths[f"new (lean loop, {n} envs/worker in lockstep)"] = dataclasses.replace(new, envs_per_worker=n)
     rows = ["clean", *names()]
@@ -157,11 +213,16 @@ def compare_paths(args) -> None:
           f"{args.resolution} px, lite + fast visuals, MSAA on, {workers} workers (one pool per path); {platform.machine()}, {__import__('os').cpu_count()} CPUs")
     results = {}
     for i, (label, env) in enumerate(paths.items()):
-        cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, p, episodes=args.cell_episodes, base_seed=0, env=env) for p in rows]
-        t0, c0, (st0, tot0) = time.perf_counter(), cpu_seconds(), cpu_ticks()
-        run_cells(cells, tmp / f"path{i}", workers=workers, log_mlflow=False, progress=False)
-        wall, cpu, (st1, tot1) = time.perf_counter() - t0, cpu_seconds() - c0, cpu_ticks()
-        eps = [e for c in cells for e in load_episodes(c, tmp / f"path{i}")]
+        st0, tot0 = cpu_ticks()
+        if env is None:  # the older checkout's code
+            wall, cpu, eps = run_before(args, rows, tmp / f"path{i}")
+        else:
+            cells = [Cell(str(ckpt), policy_version(ckpt), args.suite, args.task, p, episodes=args.cell_episodes, base_seed=0, env=env) for p in rows]
+            t0, c0 = time.perf_counter(), cpu_seconds()
+            run_cells(cells, tmp / f"path{i}", workers=workers, log_mlflow=False, progress=False)
+            wall, cpu = time.perf_counter() - t0, cpu_seconds() - c0
+            eps = [e for c in cells for e in load_episodes(c, tmp / f"path{i}")]
+        st1, tot1 = cpu_ticks()
         errors = [e for e in eps if e["outcome"] == "error"]
         steps = sum(e["length"] for e in eps)
         results[label] = (wall, cpu, eps)
