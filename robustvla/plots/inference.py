@@ -11,10 +11,6 @@ def _tick(label: str) -> str:
     return "\n".join(textwrap.wrap(label, 14))
 
 
-def _lines(parts: list[str]) -> str:
-    return "\n".join(parts)
-
-
 def inference_speed_figure(report: dict, title: str | None = None):
     """From :func:`robustvla.eval.inference_speed.measure_inference_speed`'s report: per-query
     seconds of every policy (box plots, log scale, with the BYOVLA / policy median ratio), BYOVLA's
@@ -34,7 +30,7 @@ def inference_speed_figure(report: dict, title: str | None = None):
         patch.set_alpha(0.7)
     ax.set_yscale("log")
     ax.set_ylabel("seconds per query")
-    ratios = _lines([f"{v['median']:.2g}x {k}" for k, v in report["ratio_per_query"].items()])
+    ratios = "\n".join(f"{v['median']:.2g}x {k}" for k, v in report["ratio_per_query"].items())
     ax.set_title(f"BYOVLA / policy per query:\n{ratios}", fontsize=7)
     ax.tick_params(axis="x", labelsize=7)
     split = report["byovla_split_seconds"]
@@ -58,7 +54,7 @@ def inference_speed_figure(report: dict, title: str | None = None):
         axes[2].errorbar(x, med, yerr=np.clip(err, 0, None), fmt="none", ecolor="black", capsize=3)
         axes[2].set_xticks(x, [_tick(k) for k in secs], fontsize=7)
         axes[2].set_ylabel(f"policy seconds per {episodes['episode_steps']}-step episode")
-        axes[2].set_title(_lines([f"BYOVLA / {k}: {v['median']:.2g}x" for k, v in episodes["ratio"].items()]), fontsize=7)
+        axes[2].set_title("\n".join(f"BYOVLA / {k}: {v['median']:.2g}x" for k, v in episodes["ratio"].items()), fontsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
