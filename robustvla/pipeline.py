@@ -81,6 +81,16 @@ def import_committed_runs(profile: str | Profile) -> list:
     return done
 
 
+def run_policy(run_id: str) -> str:
+    """``mlflow:<id>`` of a local training run, named by the id it was trained under
+    (:func:`robustvla.track.mlflow_runs.origin_run_id`): a run imported from a committed bundle
+    keeps its name on every machine, so its evaluation cells (keyed by the policy's name) and
+    their archived episodes are found again."""
+    from robustvla.track.mlflow_runs import get_local_run, origin_run_id  # heavy: mlflow
+
+    return f"mlflow:{origin_run_id(get_local_run(run_id))}"
+
+
 def baseline_policy(profile: str | Profile, progress: bool = True, backbone: str | None = None) -> str:
     """``mlflow:<run_id>`` of the profile's trained baseline (trained when missing): its pi0, or
     ``backbone`` (``pi0_fast``, ``openvla``) on the same demos with the same budget and settings."""
@@ -92,7 +102,7 @@ def baseline_policy(profile: str | Profile, progress: bool = True, backbone: str
     if found:
         return found
     result = train(train_args(prof, demos(prof), policy=backbone or prof.policy), progress=progress, reuse_imported=REUSE_IMPORTED)
-    return f"mlflow:{result.run_id}"
+    return run_policy(result.run_id)
 
 
 def finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0, method_kwargs: dict | None = None, backbone: str | None = None) -> str:
@@ -112,7 +122,7 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
     if found:
         return found
     args = finetune_args(prof, demos(prof), method, base, seed=seed, policy=backbone or prof.policy)
-    return f"mlflow:{train(args, progress=progress, method_kwargs=method_kwargs, reuse_imported=REUSE_IMPORTED).run_id}"
+    return run_policy(train(args, progress=progress, method_kwargs=method_kwargs, reuse_imported=REUSE_IMPORTED).run_id)
 
 
 def fr5_demo_config(profile: str | Profile):
@@ -136,7 +146,7 @@ def fr5_baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     prof = get_profile(profile)
     import_committed_runs(prof)
     found = imported_without_demos(prof, train_args(prof, fr5_demos_path(prof)))
-    return found or f"mlflow:{train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
+    return found or run_policy(train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
 
 
 def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
@@ -146,7 +156,7 @@ def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = T
     prof = get_profile(profile)
     base = fr5_baseline_policy(prof, progress=progress)
     found = imported_without_demos(prof, finetune_args(prof, fr5_demos_path(prof), method, base, seed=seed))
-    return found or f"mlflow:{train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id}"
+    return found or run_policy(train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
 
 
 def fr5_demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
@@ -162,7 +172,7 @@ def imported_without_demos(profile: str | Profile, args, method_kwargs: dict | N
     if not REUSE_IMPORTED or Path(args.dataset).exists():
         return None
     from robustvla.robust.run_lookup import matching_runs, training_runs  # heavy: torch
-    from robustvla.track.bundles import IMPORTED_TAG  # heavy: mlflow
+    from robustvla.track.mlflow_runs import IMPORTED_TAG  # heavy: mlflow
 
     done = [r for r in matching_runs(args, training_runs(get_profile(profile).name), method_kwargs) if r.info.status == "FINISHED" and IMPORTED_TAG in r.data.tags]
     if not done:
@@ -170,7 +180,7 @@ def imported_without_demos(profile: str | Profile, args, method_kwargs: dict | N
     run = done[0]
     print(f"reusing imported run {run.info.run_id} ({run.info.run_name}, bundle of run {run.data.tags[IMPORTED_TAG]}) without building its "
           f"demonstrations: {Path(args.dataset).name} is not on this machine")
-    return f"mlflow:{run.info.run_id}"
+    return run_policy(run.info.run_id)
 
 
 def _demos_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:

@@ -27,6 +27,7 @@ from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
 from robustvla.robust.run_lookup import matching_runs, training_runs
+from robustvla.track.mlflow_runs import origin_run_id
 
 # Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
 EVAL_EPISODES_PER_MIN = 16.0  # Table 1's cpu sweep, 2 workers, 4 envs each in lockstep: 1,440 episodes written 04:14-05:44 UTC (2026-12-20)
@@ -102,7 +103,7 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
     done = [r for r in matching if r.info.status == "FINISHED"]
     if done:
-        return Item(what, f"finished: MLflow run {done[0].info.run_id}"), f"mlflow:{done[0].info.run_id}"
+        return Item(what, f"finished: MLflow run {done[0].info.run_id}"), f"mlflow:{origin_run_id(done[0])}"
     partial = [r for r in matching if r.info.status in UNFINISHED]
     if partial:
         step = _steps_done(partial[0])

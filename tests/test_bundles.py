@@ -12,8 +12,10 @@ import pytest
 import torch
 
 from robustvla.policies.fake_data import make_fake_dataset
+from robustvla.policies.loading import policy_version, resolve_checkpoint
 from robustvla.robust.trainer import TrainArgs, train
 from robustvla.track.bundles import BundleError, export_run, import_bundle, import_bundles, read_bundle
+from robustvla.track.mlflow_runs import get_local_run
 
 torch.set_num_threads(1)
 
@@ -70,13 +72,14 @@ def test_an_imported_bundle_is_the_run_the_trainer_finds_and_fine_tunes_keep_the
     # a fine-tune of the imported baseline has the key it had where it was trained
     found_tune = train(_args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), progress=False, out_dir=tmp_path / "t2")
     assert found_tune.reused and found_tune.run_id == here_tune
-    # and `reproduce --plan` counts both as finished (places ignored, the start matched by content)
+    # and `reproduce --plan` counts both as finished (places ignored, the start matched by content,
+    # also when it is named by the id it was trained under)
     from robustvla.profiles import get_profile
     from robustvla.reproduce_plan import _train_item, _train_runs
 
     runs = _train_runs(get_profile("smoke"))
-    assert _train_item("base", _args(moved), runs)[1] == f"mlflow:{here_base}"
-    assert _train_item("tune", _args(moved, steps=2, method="robustvla", init_from=f"mlflow:{here_base}"), runs)[1] == f"mlflow:{here_tune}"
+    assert _train_item("base", _args(moved), runs)[1] == f"mlflow:{base.run_id}"  # named as where it was trained
+    assert _train_item("tune", _args(moved, steps=2, method="robustvla", init_from=f"mlflow:{base.run_id}"), runs)[1] == f"mlflow:{tune.run_id}"
     assert _train_item("base", _args(tmp_path / "fr5_demos"), runs)[1] is None  # another demo config (folder name): not this run
     got = mlflow.MlflowClient().get_metric_history(here_base, "train/loss")
     assert [m.value for m in sorted(got, key=lambda m: m.step)] == pytest.approx(base.losses)
@@ -134,7 +137,7 @@ def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstratio
     base = train(pipeline.train_args("smoke", named), progress=False, out_dir=tmp_path / "base")
     tune = train(pipeline.finetune_args("smoke", named, "baseline", f"mlflow:{base.run_id}"), progress=False, out_dir=tmp_path / "tune")
     bundles = tmp_path / "bundles"
-    export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
+    base_bundle, tune_bundle = export_run(base.run_id, bundles), export_run(tune.run_id, bundles)
 
     _use_store(tmp_path / "here.db", monkeypatch)
     monkeypatch.setenv("ROBUSTVLA_DATA", str(tmp_path / "empty_data"))
@@ -148,8 +151,11 @@ def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstratio
     here_base = pipeline.baseline_policy("smoke", progress=False)
     here_tune = pipeline.finetuned_policy("smoke", "baseline", progress=False)
     said = capsys.readouterr().out
-    assert here_base != f"mlflow:{base.run_id}" and mlflow.get_run(here_base.split(":")[1]).data.tags["robustvla.imported_from"] == base.run_id
-    assert mlflow.get_run(here_tune.split(":")[1]).data.tags["robustvla.imported_from"] == tune.run_id
+    # named as on the machine that trained them, so cells keyed by the name (and their archived episodes) are found again
+    assert (here_base, here_tune) == (f"mlflow:{base.run_id}", f"mlflow:{tune.run_id}")
+    local = get_local_run(base.run_id)
+    assert local.info.run_id != base.run_id and local.data.tags["robustvla.imported_from"] == base.run_id
+    assert [policy_version(p) for p in (here_base, here_tune)] == [policy_version(b / "pretrained_model") for b in (base_bundle, tune_bundle)]
     assert said.count("without building its demonstrations") == 3  # the baseline, then the fine-tune's baseline and the fine-tune
     with pytest.raises(AssertionError, match="built the demonstrations"):
         pipeline.finetuned_policy("smoke", "robustvla", progress=False)  # not committed: it needs the demonstrations
@@ -165,3 +171,19 @@ def test_a_bundle_written_before_gzip_imports_its_metric_history(tmp_path, monke
     _use_store(tmp_path / "here.db", monkeypatch)
     rid, imported = import_bundle(folder)
     assert imported and [m.value for m in sorted(mlflow.MlflowClient().get_metric_history(rid, "train/loss"), key=lambda m: m.step)] == pytest.approx(run.losses)
+
+
+def test_an_imported_run_answers_to_the_id_it_was_trained_under_and_keeps_it_when_exported_again(tmp_path, monkeypatch):
+    """On a fresh machine MLflow gives an imported run a new id; the run still answers to the id it
+    had where it was trained, and a bundle written from it again records that id, not the local one."""
+    run, folder = _exported_run(tmp_path, monkeypatch)
+    _use_store(tmp_path / "here.db", monkeypatch)
+    rid, _ = import_bundle(folder)
+    assert rid != run.run_id and get_local_run(run.run_id).info.run_id == rid and get_local_run(rid).info.run_id == rid
+    assert policy_version(f"mlflow:{run.run_id}") == policy_version(rid) == policy_version(folder / "pretrained_model")
+    meta = json.loads((export_run(run.run_id, tmp_path / "again") / "run.json").read_text())
+    assert meta["run_id"] == run.run_id and "robustvla.imported_from" not in meta["tags"]
+    with pytest.raises(LookupError, match="none imported from it"):
+        get_local_run("0" * 32)
+    with pytest.raises(FileNotFoundError, match="neither a checkpoint folder nor an MLflow run id"):
+        resolve_checkpoint("mlflow:" + "0" * 32)

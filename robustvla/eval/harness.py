@@ -299,11 +299,6 @@ def _episode_blocks(indices: list[int], size: int) -> list[tuple[int, ...]]:
     return [tuple(indices[i : i + size]) for i in range(0, len(indices), size)]
 
 
-def _slot_env(suite: str, task: int, env: EnvSettings, slot: int):
-    """The env of lockstep slot ``slot`` (slot 0 is the worker's usual env)."""
-    return _group_env(suite, task, env, slot)
-
-
 def _lockstep_policy(spec: str, envs: list, batch_size: int):
     """A learned policy batched over the episodes (:class:`~robustvla.eval.lockstep.BatchedRunner`);
     the expert and the random policy, one per episode."""
@@ -335,7 +330,7 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
             outs.append({"index": index, "init_state": init_state, "seed": seed})
             perts = spec.build(seed)
             outs[-1]["perturbations"] = "+".join(p.name for p in perts) or "clean"
-            bases.append(_slot_env(cell.suite, cell.task, cell.env, slot))
+            bases.append(_group_env(cell.suite, cell.task, cell.env, slot))
             envs.append(PerturbedEnv(bases[-1], perts))
         policy = _lockstep_policy(cell.policy, envs, cell.env.envs_per_worker)
         for base, path in zip(bases, record_paths, strict=True):

@@ -137,19 +137,18 @@ def training_summary(policies: dict[str, str]) -> pd.DataFrame:
     """What each compared policy is, read from its MLflow training run: start point, objective,
     steps, learning rate, wall time, speed, final component losses and (robust methods) the UCB
     balancer's pulls per arm. ``policies`` maps a label to ``mlflow:<run id>``."""
-    import mlflow  # heavy: mlflow
-
     from robustvla.policies.loading import strip_mlflow_scheme  # heavy: torch and lerobot (robustvla.policies)
+    from robustvla.track.mlflow_runs import get_local_run, origin_run_id  # heavy: mlflow
 
     rows = []
     for label, spec in policies.items():
-        run = mlflow.get_run(strip_mlflow_scheme(spec))
+        run = get_local_run(strip_mlflow_scheme(spec))
         p, m = run.data.params, run.data.metrics
         pulls = {k.removeprefix("train/pulls_"): int(v) for k, v in m.items() if k.startswith("train/pulls_")}
         total = sum(pulls.values())
         losses = {k: m[f"train/{k}"] for k in ("clean", "out", "in") if f"train/{k}" in m} or {"clean": m.get("train/flow_matching", float("nan"))}
         rows.append({
-            "policy": label, "run": run.info.run_id, "start": p.get("init.source", "scratch"), "method": p.get("train.method"),
+            "policy": label, "run": origin_run_id(run), "start": p.get("init.source", "scratch"), "method": p.get("train.method"),
             "steps": int(p["train.steps"]), "lr": float(p["train.lr"]), "warmup": int(p.get("train.warmup_steps", 0)), "min_lr": float(p.get("train.min_lr", "nan")),
             "minutes": (run.info.end_time - run.info.start_time) / 60000 if run.info.end_time else float("nan"),
             "steps_per_s": m.get("train/steps_per_s", float("nan")),

@@ -79,7 +79,8 @@ class PolicyRunner:
 
 def resolve_checkpoint(source: str | Path) -> Path:
     """The local ``pretrained_model`` folder for a checkpoint folder or an MLflow run id
-    (bare or as ``mlflow:<run id>``), or a registered model version ``models:/<name>/<version>``."""
+    (bare or as ``mlflow:<run id>``; a run imported from a bundle answers to the id it was
+    trained under too), or a registered model version ``models:/<name>/<version>``."""
     if isinstance(source, str) and source.startswith("models:/"):
         from robustvla.track.registry import resolve_model_uri  # heavy: mlflow
 
@@ -95,15 +96,14 @@ def resolve_checkpoint(source: str | Path) -> Path:
         raise FileNotFoundError(f"{source!r} is neither a checkpoint folder nor an MLflow run id")
     import mlflow  # heavy: mlflow, only for a run id
 
-    from robustvla.track import setup_mlflow  # heavy: mlflow
+    from robustvla.track.mlflow_runs import get_local_run  # heavy: mlflow
 
-    setup_mlflow()
     try:
-        mlflow.get_run(str(source))
+        run_id = get_local_run(str(source)).info.run_id  # a bundle's origin id names its imported run
     except Exception as err:  # noqa: BLE001  mlflow raises store-specific errors
         raise FileNotFoundError(f"{source!r} is neither a checkpoint folder nor an MLflow run id ({err})") from err
     try:
-        return Path(mlflow.artifacts.download_artifacts(run_id=str(source), artifact_path="checkpoints/last/pretrained_model"))
+        return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="checkpoints/last/pretrained_model"))
     except Exception as err:  # noqa: BLE001
         raise FileNotFoundError(f"MLflow run {source} has no checkpoints/last/pretrained_model artifact") from err
 

@@ -14,6 +14,8 @@ import mlflow
 import numpy as np
 import pandas as pd
 
+from robustvla.track.mlflow_runs import get_local_run
+
 TRAIN_PREFIX = "train/"
 ARM_GAP_PREFIX = "arm_gap/"
 
@@ -22,6 +24,7 @@ def metric_history(run_id: str, prefixes: tuple[str, ...] = (TRAIN_PREFIX, ARM_G
     """Every metric of an MLflow run under ``prefixes`` as a wide table indexed by step
     (``train/`` is dropped from the column names, other prefixes are kept)."""
     client = mlflow.MlflowClient()
+    run_id = get_local_run(run_id).info.run_id  # a bundle's origin id names its imported run
     keys = [k for k in client.get_run(run_id).data.metrics if k.startswith(prefixes)]
     frames = []
     for k in keys:

@@ -37,11 +37,10 @@ from pathlib import Path
 import mlflow
 from mlflow.entities import Metric, Param
 
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, experiment_name, find_run_by_hash, setup_mlflow
+from robustvla.track.mlflow_runs import IMPORTED_TAG, PARAMS_HASH_TAG, experiment_name, find_run_by_hash, get_local_run, origin_run_id, setup_mlflow
 
 BUNDLE_VERSION = 1
 CHECKPOINT_ARTIFACT = "checkpoints/last/pretrained_model"
-IMPORTED_TAG = "robustvla.imported_from"  # the run id a bundle came from
 SKIP_TAGS = ("mlflow.source.", "mlflow.user", "mlflow.log-model", "mlflow.runName")  # machine-local tags a bundle does not carry
 
 
@@ -70,10 +69,13 @@ def _digest(folder: Path) -> dict[str, str]:
 
 def export_run(run_id: str, dest: str | Path) -> Path:
     """Write the FINISHED training run ``run_id`` as a bundle under ``dest``; returns its folder.
-    An existing bundle of the same run is left as it is (its files are verified)."""
+    An existing bundle of the same run is left as it is (its files are verified). The bundle
+    records the id the run was trained under (:func:`origin_run_id`), also when the run was
+    itself imported, so that every machine names it alike."""
     setup_mlflow()
     client = mlflow.MlflowClient()
-    run = client.get_run(run_id)
+    run = get_local_run(run_id)
+    run_id = run.info.run_id
     if run.info.status != "FINISHED":
         raise BundleError(f"run {run_id} is {run.info.status}: only finished runs are exported")
     if PARAMS_HASH_TAG not in run.data.tags:
@@ -96,10 +98,10 @@ def export_run(run_id: str, dest: str | Path) -> Path:
                 for m in client.get_metric_history(run_id, key):
                     out.writerow([key, m.step, repr(m.value), m.timestamp])
         meta = {
-            "bundle_version": BUNDLE_VERSION, "experiment": experiment, "run_name": run.info.run_name, "run_id": run_id,
+            "bundle_version": BUNDLE_VERSION, "experiment": experiment, "run_name": run.info.run_name, "run_id": origin_run_id(run),
             "start_time": run.info.start_time, "end_time": run.info.end_time,
             "params": dict(sorted(run.data.params.items())),
-            "tags": {k: v for k, v in sorted(run.data.tags.items()) if not k.startswith(SKIP_TAGS)},
+            "tags": {k: v for k, v in sorted(run.data.tags.items()) if not k.startswith(SKIP_TAGS) and k != IMPORTED_TAG},
             "files": _digest(tmp / "pretrained_model"),
         }
         (tmp / "run.json").write_text(json.dumps(meta, indent=1) + "\n")

@@ -23,10 +23,12 @@ from typing import Any, Callable, Iterator, Mapping
 
 import mlflow
 from mlflow.entities import Run
+from mlflow.exceptions import MlflowException
 
 from robustvla.profiles import PROJECT_ROOT
 
 PARAMS_HASH_TAG = "robustvla.params_hash"
+IMPORTED_TAG = "robustvla.imported_from"  # the run id a bundle came from (robustvla.track.bundles)
 KIND_TAG = "robustvla.kind"
 MAX_PARAM_LEN = 6000  # MLflow 3 param value limit
 DESCRIPTION_TAG = "mlflow.note.content"  # what mlflow ui shows as an experiment's description
@@ -145,6 +147,34 @@ def find_run_by_hash(experiment: str, key: str, status: str = "FINISHED") -> Run
         output_format="list",
     )
     return runs[0] if runs else None
+
+
+def origin_run_id(run: Run) -> str:
+    """The id a run was trained under: its own, or for a run imported from a bundle the id it had
+    on the machine that trained it. Policies are named by it (``mlflow:<origin id>``), so a cell
+    keyed by its policy's name is the same cell on every machine, and the committed episode
+    archive matches it after a fresh machine imports the bundles."""
+    return run.data.tags.get(IMPORTED_TAG) or run.info.run_id
+
+
+def get_local_run(run_id: str) -> Run:
+    """The run of this store named ``run_id``: the run with that id, else the finished run imported
+    from a bundle of it (:func:`origin_run_id`). ``LookupError`` when neither exists."""
+    setup_mlflow()
+    try:
+        return mlflow.get_run(run_id)
+    except MlflowException:
+        pass
+    found = mlflow.search_runs(
+        search_all_experiments=True,
+        filter_string=f"tags.`{IMPORTED_TAG}` = '{run_id}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+        max_results=1,
+        output_format="list",
+    )
+    if not found:
+        raise LookupError(f"no MLflow run {run_id} in {tracking_uri()}, and none imported from it (robustvla runs import puts the committed bundles into the store)")
+    return found[0]
 
 
 @contextlib.contextmanager

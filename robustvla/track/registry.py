@@ -19,7 +19,7 @@ import mlflow
 from mlflow.data.meta_dataset import MetaDataset
 from mlflow.entities.model_registry import ModelVersion
 
-from robustvla.track.mlflow_runs import flatten_params, setup_mlflow
+from robustvla.track.mlflow_runs import flatten_params, get_local_run, setup_mlflow
 
 CHECKPOINT_ARTIFACT = "checkpoints/last/pretrained_model"
 MODEL_URI = re.compile(r"models:/(?P<name>[^/@]+)/(?P<version>\d+|latest)")
@@ -40,7 +40,7 @@ def _dataset_input(source: str, name: str) -> MetaDataset:
     if path.exists():
         uri = path.resolve().as_uri()
     elif re.fullmatch(r"[0-9a-f]{32}", run_id):  # a training run: its last checkpoint
-        uri = f"{mlflow.get_run(run_id).info.artifact_uri}/{CHECKPOINT_ARTIFACT}"
+        uri = f"{get_local_run(run_id).info.artifact_uri}/{CHECKPOINT_ARTIFACT}"  # a bundle's origin id names its imported run
     else:
         return MetaDataset(source=HuggingFaceDatasetSource(path=str(source)), name=name)
     with warnings.catch_warnings():  # a file:// URI matches two equivalent local source types
