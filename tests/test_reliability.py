@@ -7,6 +7,8 @@ on the real simulator): a small gymnasium env stands in for LIBERO, so these run
 from __future__ import annotations
 
 import json
+import os
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -177,3 +179,44 @@ def test_a_damaged_init_checkpoint_is_named_not_a_traceback(tmp_path):
     with pytest.raises(ValueError, match="model.safetensors cannot be read"):
         _load_init_weights(None, str(ckpt))  # fails before the policy is touched
     assert issubclass(DatasetError, ValueError)  # the CLI reports damaged datasets as errors (exit 2)
+
+
+ORPHAN_PARENT = """
+import multiprocessing as mp, os, pathlib, signal, sys
+from concurrent.futures import ProcessPoolExecutor
+from robustvla.eval import harness
+with ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=harness._init_pool_worker, initargs=(1, os.getpid())) as pool:
+    pathlib.Path(sys.argv[1]).write_text(str(pool.submit(os.getpid).result()))
+    os.kill(os.getpid(), signal.SIGKILL)  # no cleanup of any kind: as the OOM killer does it
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = next(line for line in open(f"/proc/{pid}/status") if line.startswith("State:"))
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return "Z" not in state.split()[1]  # a zombie has exited
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_an_eval_worker_whose_parent_is_killed_exits_instead_of_holding_its_memory(tmp_path):
+    """Seen on a fresh machine: after the sweep's parent was killed, its two idle workers lived on
+    with 4.3 GB each, and the next sweep's worker was killed by the OOM killer."""
+    import signal
+    import subprocess
+    import time
+
+    pid_file, log = tmp_path / "worker.pid", tmp_path / "parent.log"
+    with open(log, "w") as out:  # not a pipe: a surviving worker would hold it open
+        code = subprocess.run([sys.executable, "-c", ORPHAN_PARENT, str(pid_file)], stdout=out, stderr=out, timeout=120).returncode
+    assert code == -signal.SIGKILL, log.read_text()
+    worker = int(pid_file.read_text())
+    deadline = time.monotonic() + 10 * harness.PARENT_POLL_S
+    while _alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    try:
+        assert not _alive(worker), f"worker {worker} outlived its killed parent"
+    finally:
+        if _alive(worker):
+            os.kill(worker, signal.SIGKILL)

@@ -39,6 +39,7 @@ import json
 import multiprocessing as mp
 import os
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -215,6 +216,27 @@ def _init_worker(threads: int) -> None:
     import torch  # heavy: torch
 
     torch.set_num_threads(max(1, threads))
+
+
+PARENT_POLL_S = 2.0
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Leave this process as soon as its parent ``parent`` is gone. A pool worker whose parent is
+    killed (SIGKILL, the OOM killer, papermill's kernel stopped) would otherwise live on, idle,
+    holding its envs and policies (5-9 GB each at cpu) until the machine runs out of memory."""
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def _init_pool_worker(threads: int, parent: int) -> None:
+    _exit_with_parent(parent)
+    _init_worker(threads)
 
 
 def run_episode(cell_params: dict, index: int, record_path: str | None = None) -> dict:
@@ -412,7 +434,7 @@ def _process_map(jobs: list[tuple], workers: int, threads: int) -> Iterable[tupl
             for ep in run_job(*job):
                 yield i, ep
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker, initargs=(threads,)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_pool_worker, initargs=(threads, os.getpid())) as pool:
         futures = {pool.submit(run_job, *job): i for i, job in enumerate(jobs)}
         try:
             for fut in as_completed(futures):
