@@ -224,15 +224,15 @@ def test_a_worker_keeps_one_env_group_built_and_the_jobs_come_grouped(monkeypatc
     harness._close_cached_envs()
     es = EnvSettings(**SMALL_ENV)
     try:
-        t0 = [harness._slot_env("libero_spatial", 0, es, slot) for slot in range(3)]
-        assert harness._slot_env("libero_spatial", 0, es, 1) is t0[1] and not closed  # the same group: reused
-        harness._slot_env("libero_spatial", 1, es, 0)
+        t0 = [harness._group_env("libero_spatial", 0, es, slot) for slot in range(3)]
+        assert harness._group_env("libero_spatial", 0, es, 1) is t0[1] and not closed  # the same group: reused
+        harness._group_env("libero_spatial", 1, es, 0)
         assert sorted(closed) == sorted(e.name for e in t0)  # another group: the first one's three envs closed
         monkeypatch.setattr(harness, "MAX_ENV_GROUPS", 2)
-        harness._slot_env("libero_spatial", 2, es, 0)
+        harness._group_env("libero_spatial", 2, es, 0)
         assert len(closed) == 3  # two groups fit
-        harness._slot_env("libero_spatial", 1, es, 0)  # task 1 used again: task 2 is now the least recent
-        harness._slot_env("libero_spatial", 3, es, 0)
+        harness._group_env("libero_spatial", 1, es, 0)  # task 1 used again: task 2 is now the least recent
+        harness._group_env("libero_spatial", 3, es, 0)
         assert closed[-1][:2] == ("libero_spatial", 2) and len(closed) == 4
     finally:
         harness._close_cached_envs()
@@ -253,7 +253,7 @@ def test_closing_a_workers_env_closes_the_distractor_scenes_built_on_it():
 
     harness._close_cached_envs()
     try:
-        base = harness._slot_env("libero_spatial", 0, EnvSettings(**SMALL_ENV), 0)
+        base = harness._group_env("libero_spatial", 0, EnvSettings(**SMALL_ENV), 0)
         scene = AddDistractors(base, P.make(OBJECTS)).unwrapped
         assert scene._rs is not None and scene is not base
     finally:
