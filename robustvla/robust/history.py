@@ -24,8 +24,9 @@ def metric_history(run_id: str, prefixes: tuple[str, ...] = (TRAIN_PREFIX, ARM_G
     """Every metric of an MLflow run under ``prefixes`` as a wide table indexed by step
     (``train/`` is dropped from the column names, other prefixes are kept)."""
     client = mlflow.MlflowClient()
-    run_id = get_local_run(run_id).info.run_id  # a bundle's origin id names its imported run
-    keys = [k for k in client.get_run(run_id).data.metrics if k.startswith(prefixes)]
+    run = get_local_run(run_id)  # a bundle's origin id names its imported run
+    run_id = run.info.run_id
+    keys = [k for k in run.data.metrics if k.startswith(prefixes)]
     frames = []
     for k in keys:
         name = k.removeprefix(TRAIN_PREFIX)
