@@ -27,6 +27,11 @@ from mlflow.exceptions import MlflowException
 
 from robustvla.profiles import PROJECT_ROOT
 
+# A checkpoint lookup copies its 7 files out of the local store in milliseconds, and MLflow draws a
+# progress bar for each copy: `reproduce --plan` printed one per policy it checked. Off unless the
+# caller asked for it (set the variable to "true").
+os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
+
 PARAMS_HASH_TAG = "robustvla.params_hash"
 IMPORTED_TAG = "robustvla.imported_from"  # the run id a bundle came from (robustvla.track.bundles)
 KIND_TAG = "robustvla.kind"
