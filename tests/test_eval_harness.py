@@ -198,6 +198,9 @@ def test_one_pool_for_many_cells_matches_cell_by_cell(tmp_path):
         harness.run_cell(cell, tmp_path / "alone", workers=1, log_mlflow=False, progress=False)
         digests = {root: [(e["index"], e["seed"], e["length"], e["actions_digest"]) for e in harness.load_episodes(cell, tmp_path / root)] for root in ("pool", "alone")}
         assert digests["pool"] == digests["alone"] and len(digests["pool"]) == 2
+    from robustvla.track.versions import machine_description
+
+    assert {e["machine"] for e in harness.load_episodes(cells[0], tmp_path / "pool")} == {machine_description()}  # each record names its machine
     # the two perturbations act differently on the same episodes
     a, b = (harness.load_episodes(c, tmp_path / "pool")[0]["actions_digest"] for c in cells)
     assert a != b

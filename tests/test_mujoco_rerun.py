@@ -16,7 +16,7 @@ from robustvla.eval.rollout import RandomPolicy, rollout
 from robustvla.eval.specs import Cell, EnvSettings
 from robustvla.track import MujocoScene, Recording
 from robustvla.track.mujoco_rerun import TEXTURE_SAMPLES, geom_archetype, geom_colours, model_and_data, visible_geoms
-from robustvla.track.replay import replay_episode
+from robustvla.track.replay import replay_episode, replay_verdict
 from robustvla.track.rerun_rec import verify_rrd
 
 SHAPES_XML = """
@@ -128,6 +128,17 @@ def test_replay_reproduces_the_evaluated_episode(libero_replay):
     record_file, rrd, record = libero_replay
     assert rrd == record_file.parent.parent / "recordings" / "replay_00000.rrd" and rrd.is_file()
     assert record["reproduced"] and record["length"] == 10
+    assert record["recorded_on"] == record["machine"] and replay_verdict(record) == "as recorded"
+
+
+def test_replay_verdict_names_the_machines_when_only_the_actions_differ():
+    """Another CPU keeps outcome and length but not the action digest: the verdict says so and
+    names both machines; a changed outcome is a mismatch, and an unnamed recorder is said to be."""
+    other = {"reproduced": False, "same_outcome": True, "machine": "AMD EPYC, 2 cores, no GPU", "recorded_on": "Intel Xeon, 2 cores, no GPU"}
+    assert replay_verdict(other) == ("same outcome and length, other actions (recorded on Intel Xeon, 2 cores, no GPU, re-run on AMD EPYC, 2 cores, no GPU:"
+                                     " floating point differs across CPUs and library builds)")
+    changed = {**other, "same_outcome": False, "recorded_on": ""}
+    assert replay_verdict(changed).startswith("NOT as recorded (recorded on a machine the record does not name, re-run on AMD EPYC")
 
 
 def test_libero_recording_verifies_and_holds_the_robot(libero_replay):

@@ -219,6 +219,7 @@ def _synthetic_run():
         p = {"pi0": 0.5, "RobustVLA": 0.7}.get(c.label.split(" (")[0], 0.6)
         outcomes[c.label] = {pert: ["e" if (pert, i, c.label) == ("clean", 1, "DR") else ("s" if rng.random() < p else "f") for i in range(c.episodes)] for pert in perts}
     eps = _episodes(outcomes, tasks=(0, 1))
+    eps["machine"] = np.where(eps.task == 0, "machine A", "")  # task 1's records predate the machine field
     columns = [Table1Column(**{**c.__dict__, "spec": f"mlflow:r-{c.label}", "run": f"r-{c.label}", "status": "evaluated" if c.label in outcomes else "not yet evaluated (unknown wrapper)"}) for c in cols]
     training = pd.DataFrame([{"policy": "pi0 baseline", "run": "r0", "start": "scratch", "method": "baseline", "steps": 100, "lr": 3e-4, "warmup": 10, "min_lr": 3e-5,
                               "minutes": 1.5, "steps_per_s": 6.0, "losses": "clean 0.500", "pulls": ""}])
@@ -251,6 +252,7 @@ def test_table1_report_is_rebuilt_from_its_committed_csvs_alone(tmp_path):
     assert "A method difference smaller than the seed spread" in written and "Holm's correction" in written
     assert "Errored episodes (never in a rate): DR 2." in written and " (2 err) |" in written  # clean, index 1, on both tasks
     assert "| RobustVLA | 5,000 | 1,000 | 2.0% | 1.0% | 0.050 | 1.0% | yes |" in written and "| pi0 | 5,000 | 1,000 | - | - | - | 1.0% | n/a (no robust term" in written
+    assert "Report assembled on a test machine. Episodes by the machine that computed them: 240 on machine A; 240 not recorded" in written
     assert "| **unseen (force, objects, lighting)** |" in written and "| RobustVLA - DR |" in written and "| pi0 (seed 1) - pi0 |" in written
 
 

@@ -176,11 +176,10 @@ def run_reproduce(cmd: ReproduceCommand) -> int:
 
 def run_view(cmd: ViewCommand) -> int:
     if cmd.replay is not None:
-        from robustvla.track.replay import replay_episode  # runs the simulator
+        from robustvla.track.replay import replay_episode, replay_verdict  # runs the simulator
 
         rrd, record = replay_episode(cmd.replay, out=cmd.out)
-        print(f"episode {record['index']} re-simulated: {record['outcome']} after {record['length']} steps"
-              f" ({'as recorded' if record['reproduced'] else 'NOT as recorded: the code or its versions changed since'}); recording {rrd}")
+        print(f"episode {record['index']} re-simulated: {record['outcome']} after {record['length']} steps ({replay_verdict(record)}); recording {rrd}")
         target = rrd
     else:
         target = Path(cmd.target)

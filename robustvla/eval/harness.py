@@ -469,6 +469,13 @@ class ResultsWriteError(ValueError):
     """The results folder cannot be written (full disk, read-only or unwritable folder)."""
 
 
+def _machine() -> str:
+    """:func:`robustvla.track.versions.machine_description`, written into every episode record."""
+    from robustvla.track.versions import machine_description  # robustvla.track imports mlflow and rerun
+
+    return machine_description()
+
+
 def _write_json_atomic(path: Path, obj) -> None:
     """Write ``obj`` to ``path`` atomically (a temp file, then a rename): a crash or a full
     disk leaves the previous file (or none), never a partial one; :class:`ResultsWriteError`
@@ -627,12 +634,14 @@ def run_cells(
         if workers > 1 or executor != "process":  # the workers build their own envs
             _close_cached_envs()
     run_map = _process_map if executor == "process" else _ray_map
+    machine = _machine()
     total = sum(c.episodes for c in by_key.values())
     desc = f"{cells[0].policy} {cells[0].suite}/{cells[0].task} {cells[0].perturbation}" if len(cells) == 1 else f"{len(by_key)} cells"
     # episodes, not jobs: a lockstep job is a block of up to envs_per_worker episodes
     with tqdm(total=total, initial=total - sum(remaining.values()), desc=desc, unit="ep", disable=not progress) as bar:
         for position, ep in run_map(jobs, workers, threads_per_worker):
             cell = job_cells[position]
+            ep.setdefault("machine", machine)  # which machine computed it: an archive gathers episodes from several
             _write_json_atomic(cell_dir(cell, root) / "episodes" / f"{ep['index']:05d}.json", ep)
             bar.update(1)
             remaining[cell.key] -= 1

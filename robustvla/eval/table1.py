@@ -198,7 +198,7 @@ ROBUST_LABEL = "RobustVLA"
 SEEDED_METHODS = ("baseline", "robustvla")  # the methods trained with every seed of Profile.table1_seeds
 BYOVLA_PREFIX = "byovla:"  # BYOVLA is a run-time wrapper of the control policy, not a trained model
 EPISODE_COLUMNS = ("policy", "method", "train_seed", "run", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome",
-                   "length", "failure_reason", "error")  # table1_episodes.csv, one row per episode
+                   "length", "failure_reason", "error", "machine")  # table1_episodes.csv, one row per episode; machine: "" before records named it
 NOT_EVALUATED = "not yet evaluated"
 
 
@@ -331,7 +331,8 @@ def table1_episode_rows(profile, columns: list[Table1Column], root: Path) -> pd.
             for ep in load_episodes(cell, root):
                 rows.append({"policy": c.label, "method": c.method, "train_seed": c.train_seed, "run": c.run, "checkpoint": cell.policy_version, "suite": cell.suite,
                              "task": cell.task, "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed")}, "outcome": episode_outcome(ep),
-                             "length": ep.get("length"), "failure_reason": ep.get("failure_reason"), "error": (ep.get("error") or "").splitlines()[0] if ep.get("error") else None})
+                             "length": ep.get("length"), "failure_reason": ep.get("failure_reason"), "error": (ep.get("error") or "").splitlines()[0] if ep.get("error") else None,
+                             "machine": ep.get("machine") or ""})
     return pd.DataFrame(rows, columns=list(EPISODE_COLUMNS))
 
 
@@ -362,7 +363,7 @@ class Table1Run:
     tasks: list[int]
     finetune_steps: int
     finetune_lr: float
-    machine: str  # where the episodes were computed
+    machine: str  # where the report was assembled (each episode row names the machine that computed it, where recorded)
     parameters: dict  # the notebook parameters given (for the reproduce line)
     columns: list[Table1Column]
     episode_rows: pd.DataFrame = field(repr=False)  # table1_episode_rows
@@ -396,8 +397,12 @@ class Table1Run:
 
 def read_episode_rows(path: Path) -> pd.DataFrame:
     """``table1_episodes.csv`` as written by :meth:`Table1Run.save` (text columns as text)."""
-    return pd.read_csv(path, dtype={"policy": str, "method": str, "run": str, "checkpoint": str, "suite": str, "perturbation": str, "outcome": str,
-                                    "failure_reason": str, "error": str})
+    rows = pd.read_csv(path, dtype={"policy": str, "method": str, "run": str, "checkpoint": str, "suite": str, "perturbation": str, "outcome": str,
+                                    "failure_reason": str, "error": str, "machine": str})
+    if "machine" not in rows:  # written before episode records named their machine
+        rows["machine"] = ""
+    rows["machine"] = rows["machine"].fillna("")
+    return rows
 
 
 def table1_statistics_of(run: Table1Run):

@@ -157,6 +157,17 @@ def pooled_markdown(frame: pd.DataFrame, title: str) -> str:
     return "\n".join(lines)
 
 
+def machines_line(assembled_on: str, episode_rows: pd.DataFrame) -> str:
+    """Where the report was assembled, and how many of its episodes each machine computed
+    (an archive gathers episodes from several; records before 2026-12-22 do not name theirs)."""
+    machines = episode_rows["machine"].fillna("") if "machine" in episode_rows else pd.Series([""] * len(episode_rows), dtype=str)
+    counts = machines.value_counts()
+    named = [f"{n:,} on {m}" for m, n in counts.items() if m]
+    if counts.get("", 0):
+        named.append(f"{counts['']:,} not recorded (their records predate the machine field)")
+    return f"Report assembled on {assembled_on}. Episodes by the machine that computed them: {'; '.join(named) or 'none'}."
+
+
 def table1_report(run, stats: Table1Statistics, training_md: str) -> str:
     """The markdown report of a Table 1 run (``training_md``: its training table)."""
     missing = [f"{c.label} ({c.status.removeprefix('not yet evaluated').strip(' ()') or 'no results'})" for c in run.columns if not c.evaluated]
@@ -177,7 +188,7 @@ Rates pool the tasks, with Wilson 95% intervals. Clean is left out of every aver
 training arms: external force, irrelevant objects and lighting. Differences are paired (column minus {stats.control}) with Newcombe's 95% interval
 for paired proportions, tested with the exact McNemar test. Holm's correction covers the {n_rows} per-row tests against {stats.control}; uncorrected
 per-row p-values are exploratory, and pooled rows are not corrected. Errored episodes are excluded from every rate and counted apart.
-Machine: {run.machine}.
+{machines_line(run.machine, run.episode_rows)}
 
 {columns_markdown(run.columns)}
 

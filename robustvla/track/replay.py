@@ -29,5 +29,27 @@ def replay_episode(episode_record: str | Path, out: str | Path | None = None) ->
     record = run_episode(json.loads(cell_json.read_text()), index, record_path=str(rrd))
     if record["outcome"] == "error":
         raise RuntimeError(f"re-running episode {index} of {path.parent.parent.name} failed: {record['error']}")
+    from robustvla.track.versions import machine_description
+
+    record["machine"] = machine_description()
     record["reproduced"] = all(record.get(k) == stored.get(k) for k in ("success", "length", "actions_digest"))
+    record["same_outcome"] = all(record.get(k) == stored.get(k) for k in ("success", "length"))
+    record["recorded_on"] = stored.get("machine") or ""
     return rrd, record
+
+
+def replay_verdict(record: dict) -> str:
+    """How a replayed episode (:func:`replay_episode`) compares with its stored record, in words.
+
+    Bit-equal actions mean "as recorded". The same outcome and length with other actions is what
+    another CPU gives (floating-point order differs across machines: 4 Table 1 episodes re-run on
+    an AMD EPYC after an Intel Xeon kept outcome and length, not the digest), so the machines are
+    named; anything else means the code, its versions or the machine changed."""
+    here = record.get("machine") or "this machine"
+    there = record.get("recorded_on") or "a machine the record does not name"
+    if record["reproduced"]:
+        return "as recorded"
+    if record.get("same_outcome"):
+        where = f"recorded on {there}, re-run on {here}" if there != here else f"recorded and re-run on {here}"
+        return f"same outcome and length, other actions ({where}: floating point differs across CPUs and library builds)"
+    return f"NOT as recorded (recorded on {there}, re-run on {here}): the code, its versions or the machine changed since"
