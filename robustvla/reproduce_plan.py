@@ -17,7 +17,8 @@ import mlflow
 
 from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
-from robustvla.eval.harness import BYOVLA_PREFIX, load_episodes, results_dir, summarize
+from robustvla.eval.archive import archive_dir, archived_episodes
+from robustvla.eval.harness import BYOVLA_PREFIX, episode_outcome, results_dir, scan_episodes
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
@@ -120,15 +121,25 @@ def _byovla_around(spec: str | None) -> str:
     return BYOVLA_PREFIX + spec if spec else UNTRAINED_BYOVLA
 
 
+def _episodes_done(cell, root: Path, archive: Path) -> int:
+    """Finished episodes (successes and failures) of ``cell``: those in its results folder and
+    those its episode archive holds, which the harness restores before it runs the cell (on a
+    fresh machine the results folder is empty, but the committed archive is not)."""
+    found, _ = scan_episodes(cell, root)
+    done = {i for i, e in found.items() if i < cell.episodes and episode_outcome(e) != "error"}
+    return len(done | set(archived_episodes(cell, archive)))
+
+
 def _cells_item(what: str, cfg: SweepConfig) -> Item:
-    """Stored episodes of a sweep's cells; a policy not trained yet (``None``, or
-    :data:`UNTRAINED_BYOVLA`) has none. BYOVLA's missing episodes are counted apart, at their rate."""
+    """Stored episodes of a sweep's cells (in the results folder or the committed episode
+    archive); a policy not trained yet (``None``, or :data:`UNTRAINED_BYOVLA`) has none.
+    BYOVLA's missing episodes are counted apart, at their rate."""
     per_policy = len(expand_perturbations(cfg.perturbations, cfg.levels)) * len(cfg.tasks) * cfg.episodes
     total = per_policy * len(cfg.policies)
     known = [p for p in cfg.policies if not _untrained(p)]
     cells = build_cells(dataclasses.replace(cfg, policies=known)) if known else []
-    root = results_dir(cfg.profile)
-    done = [summarize(load_episodes(c, root))["episodes_done"] for c in cells]
+    root, archive = results_dir(cfg.profile), archive_dir(cfg.profile)
+    done = [_episodes_done(c, root, archive) for c in cells]
     complete = sum(d >= c.episodes for d, c in zip(done, cells))
     n_untrained = len(cfg.policies) - len(known)
     untrained = f" ({n_untrained} {'policy' if n_untrained == 1 else 'policies'} not trained yet)" if n_untrained else ""

@@ -62,3 +62,20 @@ def test_errors_are_never_archived_and_a_foreign_file_is_named(tmp_path):
     (archive / "other.jsonl").write_text("{}\n")
     with pytest.raises(ValueError, match="is not an episode archive"):
         read_archive(archive / "other.jsonl")
+
+
+def test_the_plan_counts_archived_episodes_a_fresh_machine_has_not_restored_yet(tmp_path):
+    from robustvla.reproduce_plan import _episodes_done
+
+    here, fresh, archive = tmp_path / "here", tmp_path / "fresh", tmp_path / "archive"
+    try:
+        harness.run_cells([_cell(3)], here, log_mlflow=False, progress=False, archive=False)
+        archive_results(here, archive)
+        # a fresh machine: its results folder is empty, but the harness would restore the 3 archived episodes
+        assert _episodes_done(_cell(5), fresh, archive) == 3 and _episodes_done(_cell(2), fresh, archive) == 2
+        assert _episodes_done(_cell(5), fresh, tmp_path / "no-archive") == 0
+        # episodes in both places count once; one only in the results folder counts too
+        harness.run_cells([_cell(4)], here, log_mlflow=False, progress=False, archive=False)
+        assert _episodes_done(_cell(5), here, archive) == 4
+    finally:
+        harness._close_cached_envs()

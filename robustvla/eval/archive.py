@@ -94,6 +94,15 @@ def archive_results(root: str | Path, dest: str | Path) -> dict[str, int]:
     return added
 
 
+def archived_episodes(cell, dest: str | Path) -> dict[int, dict]:
+    """{index: record} of the archived episodes of ``cell`` among its first ``cell.episodes``
+    (successes and failures only: errors are never archived); {} when it has no archive."""
+    path = Path(dest) / f"{cell.key}.jsonl"
+    if not path.exists():
+        return {}
+    return {i: rec for i, rec in read_archive(path)[1].items() if i < cell.episodes}
+
+
 def restore_cell(cell, root: str | Path, dest: str | Path) -> int:
     """Write the archived episodes of ``cell`` (its first ``cell.episodes``) that the results
     folder ``root`` lacks; returns how many. No archive for the cell: 0."""
@@ -115,4 +124,4 @@ def restore_cell(cell, root: str | Path, dest: str | Path) -> int:
     return restored
 
 
-__all__ = ["ARCHIVE_VERSION", "archive_dir", "archive_results", "read_archive", "restore_cell"]
+__all__ = ["ARCHIVE_VERSION", "archive_dir", "archive_results", "archived_episodes", "read_archive", "restore_cell"]
