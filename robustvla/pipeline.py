@@ -193,7 +193,8 @@ def _demos_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Pa
     if path.exists():
         verify_dataset(path)
         return path
-    return run_demos(cfg, path.parent, profile=get_profile(profile).name)
+    prof = get_profile(profile)
+    return run_demos(cfg, path.parent, profile=prof.name, workers=prof.workers)
 
 
 def heldout_demo_config(profile: str | Profile):

@@ -216,3 +216,24 @@ def test_unwritable_data_dir_fails_clearly(tmp_path):
     blocker.write_text("not a folder")
     with pytest.raises(DatasetError, match="cannot write datasets"):
         generate_demos(tiny_config(), root=blocker / "demos", progress=False)
+
+
+def test_two_workers_write_the_same_dataset_as_one(tmp_path):
+    """The expert and rendering phases split over processes by task give the same dataset:
+    every episode is seeded by its task and attempt, whichever process runs it."""
+    cfg = tiny_config(tasks=(0, 1), episodes=1)
+    one_path = generate_demos(cfg, root=tmp_path / "one", progress=False, workers=1)
+    two_path = generate_demos(cfg, root=tmp_path / "two", progress=False, workers=2)
+    one, two = verify_dataset(one_path), verify_dataset(two_path)
+    assert two["episodes"] == one["episodes"] == ["task00_seed0", "task01_seed100000"] and two["frames"] == one["frames"]
+    assert {t: s["attempts"] for t, s in two["expert_stats"].items()} == {t: s["attempts"] for t, s in one["expert_stats"].items()}
+    # every frame (images as PNG bytes, states, actions, indices) and the stats; not the bytes of the
+    # files: the parquet schema metadata holds a fingerprint that differs between any two builds
+    import pyarrow.parquet as pq
+
+    tables = [pq.read_table(p / "data") for p in (one_path, two_path)]
+    assert tables[0].num_rows == one["frames"] and tables[0].equals(tables[1])
+    assert json.loads((one_path / "meta" / "stats.json").read_text()) == json.loads((two_path / "meta" / "stats.json").read_text())
+    # a task that fails in its worker process stops the run with the same error as in one process
+    with pytest.raises(DatasetError, match="successes on libero_spatial task"):
+        generate_demos(tiny_config(tasks=(0, 1), episodes=1, max_steps=3, seed=5), root=tmp_path / "short", progress=False, workers=2)

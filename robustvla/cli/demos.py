@@ -19,7 +19,13 @@ class DemosCommand(DemoConfig):
 
     profile: str = DEFAULT_PROFILE  # smoke, cpu or paper: sets suite, tasks, episodes, resolution and visuals
     data_dir: Path | None = None  # data folder (default $ROBUSTVLA_DATA or ./data); the dataset goes to <data_dir>/demos/
+    workers: int = 1  # processes, one task each at a time (the profile sets it: cpu 2); the dataset is the same for any count
     negations: ClassVar[dict] = {"full-visuals": "fast_visuals", "full_visuals": "fast_visuals"}
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
     def demo_config(self) -> DemoConfig:
         return DemoConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(DemoConfig)})
@@ -27,7 +33,7 @@ class DemosCommand(DemoConfig):
 
 def demos_defaults(prof: Profile) -> dict:
     cfg = pipeline.demo_config(prof)
-    return {"suite": cfg.suite, "tasks": list(cfg.tasks), "episodes": cfg.episodes, "resolution": cfg.resolution, "fast_visuals": cfg.fast_visuals, "lite": cfg.lite, "profile": prof.name}
+    return {"suite": cfg.suite, "tasks": list(cfg.tasks), "episodes": cfg.episodes, "resolution": cfg.resolution, "fast_visuals": cfg.fast_visuals, "lite": cfg.lite, "workers": prof.workers, "profile": prof.name}
 
 
 def run_demos_command(cmd: DemosCommand) -> int:
@@ -36,7 +42,7 @@ def run_demos_command(cmd: DemosCommand) -> int:
     root = (cmd.data_dir or data_dir()) / "demos"
     try:
         _check_writable(root)
-        path = run_demos(cmd.demo_config(), root, profile=cmd.profile)
+        path = run_demos(cmd.demo_config(), root, profile=cmd.profile, workers=cmd.workers)
     except DatasetError as err:
         raise ValueError(str(err)) from None
     print(path)

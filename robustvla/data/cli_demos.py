@@ -11,11 +11,12 @@ from robustvla.track import experiment_name, start_run
 from robustvla.track.versions import package_versions
 
 
-def run_demos(cfg: DemoConfig, root: Path | None, profile: str = "cpu", progress: bool = True) -> Path:
-    """Generate (or resume / reuse) the dataset inside an MLflow run of ``robustvla/<profile>/demos``."""
+def run_demos(cfg: DemoConfig, root: Path | None, profile: str = "cpu", progress: bool = True, workers: int = 1) -> Path:
+    """Generate (or resume / reuse) the dataset inside an MLflow run of ``robustvla/<profile>/demos``
+    (``workers`` processes, one task each at a time; not a param: the dataset is the same)."""
     params = {**cfg.to_dict(), "profile": profile, **package_versions()}
     with start_run(experiment_name("demos", profile), params, kind="demos", run_name=cfg.name):
-        path = generate_demos(cfg, root=root, progress=progress)
+        path = generate_demos(cfg, root=root, progress=progress, workers=workers)
         manifest = verify_dataset(path)
         for task, st in manifest["expert_stats"].items():
             mlflow.log_metric(f"expert_success_rate.task{task}", st["successes"] / max(st["attempts"], 1))

@@ -133,49 +133,97 @@ def suite_experts(suite: str):
     return fr5 if envs.fr5.is_fr5(suite) else experts
 
 
-def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None) -> dict[int, dict]:
-    """Phase 1: successful expert trajectories per task, resumable. Returns per-task stats."""
+def _task_trajectories(cfg: DemoConfig, staging: Path, task: int, progress=None) -> dict:
+    """Phase 1 for one task: successful expert trajectories until ``cfg.episodes`` are kept,
+    resumable (each kept episode and the attempt count are on disk). Returns the task's stats."""
     experts = suite_experts(cfg.suite)
-    stats = {}
+    done = sorted(_episode_path(staging, task, 0).parent.glob(f"task{task:02d}_seed*.npz"))
+    attempts_file = _attempts_path(staging, task)
+    record = json.loads(attempts_file.read_text()) if attempts_file.exists() else {"attempts": 0, "successes": 0}
+    successes = len(done)
+    if successes >= cfg.episodes:
+        return {**record, "successes": successes}
+    env = envs.make(cfg.suite, task=task, resolution=cfg.resolution, render_every=10**9)
+    try:
+        expert = experts.make_expert(env)
+        attempt = record["attempts"]
+        limit = cfg.max_attempts_factor * cfg.episodes
+        t0 = time.perf_counter()
+        while successes < cfg.episodes and attempt < limit:
+            seed = cfg.episode_seed(task, attempt)
+            rng = np.random.default_rng(seed)
+            env.reset(seed=seed)
+            experts.perturb_start(env, rng, joint_noise=cfg.joint_noise, object_shift=cfg.object_shift)
+            layout = env.get_scene_layout()
+            traj = run_expert_episode(env, expert, rng, cfg)
+            attempt += 1
+            if traj is not None:
+                traj.update({f"layout_{k}": v for k, v in layout.items()})
+                _save_npz_atomic(_episode_path(staging, task, seed), task=task, seed=seed, instruction=env.instruction, **traj)
+                successes += 1
+            _write_json_atomic(attempts_file, {"attempts": attempt, "successes": successes})
+            if progress is not None:
+                progress.update(1)
+                progress.set_postfix(task=task, kept=successes, tried=attempt)
+    finally:
+        env.close()
+    if successes < cfg.episodes:
+        raise DatasetError(
+            f"the expert reached only {successes}/{cfg.episodes} successes on {cfg.suite} task {task} "
+            f"in {attempt} attempts; lower --episodes or drop the task"
+        )
+    return {"attempts": attempt, "successes": successes, "seconds": time.perf_counter() - t0}
+
+
+def _attempts_path(staging: Path, task: int) -> Path:
+    return staging / "trajectories" / f"task{task:02d}_attempts.json"
+
+
+def _attempts_so_far(cfg: DemoConfig, staging: Path) -> int:
+    """Expert attempts made so far over every task (from the attempt files): the progress of phase 1."""
+    total = 0
     for task in cfg.tasks:
-        done = sorted(_episode_path(staging, task, 0).parent.glob(f"task{task:02d}_seed*.npz"))
-        attempts_file = staging / "trajectories" / f"task{task:02d}_attempts.json"
-        record = json.loads(attempts_file.read_text()) if attempts_file.exists() else {"attempts": 0, "successes": 0}
-        successes = len(done)
-        if successes >= cfg.episodes:
-            stats[task] = {**record, "successes": successes}
-            continue
-        env = envs.make(cfg.suite, task=task, resolution=cfg.resolution, render_every=10**9)
         try:
-            expert = experts.make_expert(env)
-            attempt = record["attempts"]
-            limit = cfg.max_attempts_factor * cfg.episodes
-            t0 = time.perf_counter()
-            while successes < cfg.episodes and attempt < limit:
-                seed = cfg.episode_seed(task, attempt)
-                rng = np.random.default_rng(seed)
-                env.reset(seed=seed)
-                experts.perturb_start(env, rng, joint_noise=cfg.joint_noise, object_shift=cfg.object_shift)
-                layout = env.get_scene_layout()
-                traj = run_expert_episode(env, expert, rng, cfg)
-                attempt += 1
-                if traj is not None:
-                    traj.update({f"layout_{k}": v for k, v in layout.items()})
-                    _save_npz_atomic(_episode_path(staging, task, seed), task=task, seed=seed, instruction=env.instruction, **traj)
-                    successes += 1
-                _write_json_atomic(attempts_file, {"attempts": attempt, "successes": successes})
-                if progress is not None:
-                    progress.update(1)
-                    progress.set_postfix(task=task, kept=successes, tried=attempt)
-            stats[task] = {"attempts": attempt, "successes": successes, "seconds": time.perf_counter() - t0}
-        finally:
-            env.close()
-        if successes < cfg.episodes:
-            raise DatasetError(
-                f"the expert reached only {successes}/{cfg.episodes} successes on {cfg.suite} task {task} "
-                f"in {attempt} attempts; lower --episodes or drop the task"
-            )
-    return stats
+            total += json.loads(_attempts_path(staging, task).read_text())["attempts"]
+        except (OSError, ValueError, KeyError):
+            pass
+    return total
+
+
+def _per_task(fn, cfg: DemoConfig, staging: Path, workers: int, progress, done_so_far) -> dict[int, object]:
+    """{task: fn(cfg, staging, task, progress)} for every task: in this process, or with
+    ``workers`` > 1 in that many spawned processes, one task each at a time. The tasks share
+    nothing but their own files in ``staging`` and every episode is seeded by (task, attempt),
+    so the result is the same whichever way. In processes, ``progress`` follows the files on
+    disk (``done_so_far(cfg, staging)``), polled twice a second."""
+    tasks = list(cfg.tasks)
+    workers = min(workers, len(tasks))
+    if workers <= 1:
+        return {t: fn(cfg, staging, t, progress) for t in tasks}
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
+
+    shown = done_so_far(cfg, staging)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(fn, cfg, staging, t): t for t in tasks}
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_EXCEPTION)
+            if progress is not None:
+                now = done_so_far(cfg, staging)
+                progress.update(now - shown)
+                shown = now
+            for f in finished:
+                if f.exception() is not None:  # the first task to fail stops the others (their files stay: a re-run resumes)
+                    for other in pending:
+                        other.cancel()
+                    raise f.exception()
+        return {futures[f]: f.result() for f in futures}
+
+
+def generate_trajectories(cfg: DemoConfig, staging: Path, progress=None, workers: int = 1) -> dict[int, dict]:
+    """Phase 1: successful expert trajectories per task, resumable. Returns per-task stats."""
+    return _per_task(_task_trajectories, cfg, staging, workers, progress, _attempts_so_far)
 
 
 def _write_json_atomic(path: Path, obj) -> None:
@@ -209,28 +257,38 @@ def _staged_episodes(cfg: DemoConfig, staging: Path) -> list[Path]:
     return eps
 
 
-def render_frames(cfg: DemoConfig, staging: Path, progress=None) -> list[Path]:
+def _task_episodes(cfg: DemoConfig, staging: Path, task: int) -> list[Path]:
+    return [p for p in _staged_episodes(cfg, staging) if int(p.stem[4:6]) == task]
+
+
+def _render_task(cfg: DemoConfig, staging: Path, task: int, progress=None) -> int:
+    """Phase 2a for one task: the rendered frames of its staged episodes (cached ``.npz``,
+    resumable); returns how many it rendered."""
+    todo = [p for p in _task_episodes(cfg, staging, task) if not (staging / "frames" / p.name).exists()]
+    if not todo:
+        return 0
+    env = envs.make(cfg.suite, task=task, resolution=cfg.resolution, render_every=10**9, lite=cfg.lite, fast_visuals=cfg.fast_visuals)
+    try:
+        for p in todo:
+            traj = np.load(p)
+            layout = {k.removeprefix("layout_"): traj[k] for k in traj.files if k.startswith("layout_")}
+            frames = render_episode_frames(env, traj["sim_states"], layout)
+            _save_npz_atomic(staging / "frames" / p.name, **frames)
+            if progress is not None:
+                progress.update(1)
+    finally:
+        env.close()
+    return len(todo)
+
+
+def _frames_so_far(cfg: DemoConfig, staging: Path) -> int:
+    return sum((staging / "frames" / p.name).exists() for p in _staged_episodes(cfg, staging))
+
+
+def render_frames(cfg: DemoConfig, staging: Path, progress=None, workers: int = 1) -> list[Path]:
     """Phase 2a: rendered frames per staged episode (cached ``.npz``, resumable)."""
-    out = []
-    by_task: dict[int, list[Path]] = {}
-    for p in _staged_episodes(cfg, staging):
-        by_task.setdefault(int(p.stem[4:6]), []).append(p)
-    for task, paths in by_task.items():
-        todo = [p for p in paths if not (staging / "frames" / p.name).exists()]
-        if todo:
-            env = envs.make(cfg.suite, task=task, resolution=cfg.resolution, render_every=10**9, lite=cfg.lite, fast_visuals=cfg.fast_visuals)
-            try:
-                for p in todo:
-                    traj = np.load(p)
-                    layout = {k.removeprefix("layout_"): traj[k] for k in traj.files if k.startswith("layout_")}
-                    frames = render_episode_frames(env, traj["sim_states"], layout)
-                    _save_npz_atomic(staging / "frames" / p.name, **frames)
-                    if progress is not None:
-                        progress.update(1)
-            finally:
-                env.close()
-        out.extend(staging / "frames" / p.name for p in paths)
-    return out
+    _per_task(_render_task, cfg, staging, workers, progress, _frames_so_far)
+    return [staging / "frames" / p.name for p in _staged_episodes(cfg, staging)]
 
 
 IMAGE_WRITER_THREADS = 4  # lerobot's async PNG writer; the bytes match a synchronous write
@@ -308,8 +366,11 @@ def verify_dataset(root: str | Path) -> dict:
     return manifest
 
 
-def generate_demos(cfg: DemoConfig, root: str | Path | None = None, progress: bool = True) -> Path:
-    """Generate (or resume, or reuse) the dataset ``cfg`` under ``root``; returns its folder."""
+def generate_demos(cfg: DemoConfig, root: str | Path | None = None, progress: bool = True, workers: int = 1) -> Path:
+    """Generate (or resume, or reuse) the dataset ``cfg`` under ``root``; returns its folder.
+
+    ``workers`` > 1: the expert and rendering phases run that many processes, one task each at
+    a time (the same dataset as one process: every episode is seeded by its task and attempt)."""
     root = Path(root) if root is not None else data_dir() / "demos"
     final, building, staging = root / cfg.name, root / f"{cfg.name}.building", root / f"{cfg.name}.staging"
     _check_writable(root)
@@ -323,11 +384,11 @@ def generate_demos(cfg: DemoConfig, root: str | Path | None = None, progress: bo
     total = cfg.episodes * len(cfg.tasks)
     t0 = time.perf_counter()
     with tqdm(total=cfg.max_attempts_factor * total, desc="expert episodes", unit="ep", disable=not progress) as bar:
-        stats = generate_trajectories(cfg, staging, progress=bar)
+        stats = generate_trajectories(cfg, staging, progress=bar, workers=workers)
     t_gen = time.perf_counter() - t0
     t0 = time.perf_counter()
     with tqdm(total=total, desc="rendering episodes", unit="ep", disable=not progress) as bar:
-        render_frames(cfg, staging, progress=bar)
+        render_frames(cfg, staging, progress=bar, workers=workers)
     t_render = time.perf_counter() - t0
     n_frames = write_lerobot_dataset(cfg, staging, building)
     manifest = {
