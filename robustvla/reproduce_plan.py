@@ -42,7 +42,11 @@ BYOVLA_EPISODES_PER_MIN = 2.6
 # episode on Table 1's cpu render check (120 episodes, 2026-12-20), about 3.6 episodes/min.
 FULL_SCENE_EPISODES_PER_MIN = 3.6
 UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for BYOVLA around a policy not trained yet
-DEMO_EPISODES_PER_MIN = 4.0  # scripted demos generated, rendered and written: about 50 min for 200 episodes
+# Scripted demos generated, rendered and written, in one process: 200 episodes (18,556 frames) in
+# 39 min on a 2-core Xeon @ 2.60 GHz (2026-12-22; expert 9.0 min, rendering 21.9 min, tests ran
+# beside it for part of it). Two processes, the default since, were 1.28x on 6 episodes
+# (reports/cpu/benchmarks.md): not counted here until a full build has been timed with them.
+DEMO_EPISODES_PER_MIN = 5.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
 UNFINISHED = ("RUNNING", "FAILED", "KILLED")
 
