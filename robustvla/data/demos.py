@@ -195,7 +195,8 @@ def _per_task(fn, cfg: DemoConfig, staging: Path, workers: int, progress, done_s
     ``workers`` > 1 in that many spawned processes, one task each at a time. The tasks share
     nothing but their own files in ``staging`` and every episode is seeded by (task, attempt),
     so the result is the same whichever way. In processes, ``progress`` follows the files on
-    disk (``done_so_far(cfg, staging)``), polled twice a second."""
+    disk (``done_so_far(cfg, staging)``), polled twice a second, and a worker whose parent is
+    killed exits (:func:`robustvla.procs.exit_with_parent`)."""
     tasks = list(cfg.tasks)
     workers = min(workers, len(tasks))
     if workers <= 1:
@@ -204,7 +205,9 @@ def _per_task(fn, cfg: DemoConfig, staging: Path, workers: int, progress, done_s
     from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
 
     shown = done_so_far(cfg, staging)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+    from robustvla.procs import exit_with_parent
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(fn, cfg, staging, t): t for t in tasks}
         pending = set(futures)
         while pending:

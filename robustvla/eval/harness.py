@@ -39,7 +39,6 @@ import json
 import multiprocessing as mp
 import os
 import sys
-import threading
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -51,6 +50,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from robustvla.eval.archive import archive_dir, restore_cell
+from robustvla.procs import PARENT_POLL_S, exit_with_parent  # noqa: F401 (PARENT_POLL_S: the pool's poll period)
 from robustvla.eval.rollout import RandomPolicy, _reset_policy, check_chunk, rollout
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.eval.stats import wilson_interval
@@ -218,24 +218,8 @@ def _init_worker(threads: int) -> None:
     torch.set_num_threads(max(1, threads))
 
 
-PARENT_POLL_S = 2.0
-
-
-def _exit_with_parent(parent: int) -> None:
-    """Leave this process as soon as its parent ``parent`` is gone. A pool worker whose parent is
-    killed (SIGKILL, the OOM killer, papermill's kernel stopped) would otherwise live on, idle,
-    holding its envs and policies (5-9 GB each at cpu) until the machine runs out of memory."""
-
-    def watch():
-        while os.getppid() == parent:
-            time.sleep(PARENT_POLL_S)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
 def _init_pool_worker(threads: int, parent: int) -> None:
-    _exit_with_parent(parent)
+    exit_with_parent(parent)
     _init_worker(threads)
 
 
