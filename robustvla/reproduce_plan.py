@@ -130,7 +130,7 @@ def _episodes_done(cell, root: Path, archive: Path) -> int:
     those its episode archive holds, which the harness restores before it runs the cell (on a
     fresh machine the results folder is empty, but the committed archive is not)."""
     found, _ = scan_episodes(cell, root)
-    done = {i for i, e in found.items() if i < cell.episodes and episode_outcome(e) != "error"}
+    done = {i for i, e in found.items() if episode_outcome(e) != "error"}  # scan_episodes reads the first cell.episodes only
     return len(done | set(archived_episodes(cell, archive)))
 
 

@@ -207,12 +207,14 @@ def test_an_eval_worker_whose_parent_is_killed_exits_instead_of_holding_its_memo
     import subprocess
     import time
 
+    from robustvla.procs import PARENT_POLL_S
+
     pid_file, log = tmp_path / "worker.pid", tmp_path / "parent.log"
     with open(log, "w") as out:  # not a pipe: a surviving worker would hold it open
         code = subprocess.run([sys.executable, "-c", ORPHAN_PARENT, str(pid_file)], stdout=out, stderr=out, timeout=120).returncode
     assert code == -signal.SIGKILL, log.read_text()
     worker = int(pid_file.read_text())
-    deadline = time.monotonic() + 10 * harness.PARENT_POLL_S
+    deadline = time.monotonic() + 10 * PARENT_POLL_S
     while _alive(worker) and time.monotonic() < deadline:
         time.sleep(0.2)
     try:

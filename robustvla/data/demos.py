@@ -252,24 +252,21 @@ def render_episode_frames(env, sim_states: np.ndarray, layout: dict | None = Non
     return {c: np.stack(v) for c, v in frames.items()}
 
 
-def _staged_episodes(cfg: DemoConfig, staging: Path) -> list[Path]:
-    eps = []
-    for task in cfg.tasks:
-        found = sorted(staging.glob(f"trajectories/task{task:02d}_seed*.npz"), key=lambda p: int(p.stem.split("seed")[1]))
-        eps.extend(found[: cfg.episodes])
-    return eps
-
-
 def _task_episodes(cfg: DemoConfig, staging: Path, task: int) -> list[Path]:
-    return [p for p in _staged_episodes(cfg, staging) if int(p.stem[4:6]) == task]
+    """The staged episodes of ``task`` that the dataset keeps: its first ``cfg.episodes`` by seed."""
+    found = sorted(staging.glob(f"trajectories/task{task:02d}_seed*.npz"), key=lambda p: int(p.stem.split("seed")[1]))
+    return found[: cfg.episodes]
 
 
-def _render_task(cfg: DemoConfig, staging: Path, task: int, progress=None) -> int:
-    """Phase 2a for one task: the rendered frames of its staged episodes (cached ``.npz``,
-    resumable); returns how many it rendered."""
+def _staged_episodes(cfg: DemoConfig, staging: Path) -> list[Path]:
+    return [p for task in cfg.tasks for p in _task_episodes(cfg, staging, task)]
+
+
+def _render_task(cfg: DemoConfig, staging: Path, task: int, progress=None) -> None:
+    """Phase 2a for one task: the rendered frames of its staged episodes (cached ``.npz``, resumable)."""
     todo = [p for p in _task_episodes(cfg, staging, task) if not (staging / "frames" / p.name).exists()]
     if not todo:
-        return 0
+        return
     env = envs.make(cfg.suite, task=task, resolution=cfg.resolution, render_every=10**9, lite=cfg.lite, fast_visuals=cfg.fast_visuals)
     try:
         for p in todo:
@@ -281,7 +278,6 @@ def _render_task(cfg: DemoConfig, staging: Path, task: int, progress=None) -> in
                 progress.update(1)
     finally:
         env.close()
-    return len(todo)
 
 
 def _frames_so_far(cfg: DemoConfig, staging: Path) -> int:

@@ -67,6 +67,11 @@ def _write_atomic(path: Path, text: str) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _archive_path(cell, dest: str | Path) -> Path:
+    """The archive file of ``cell`` in the archive folder ``dest``: ``<Cell.key>.jsonl``."""
+    return Path(dest) / f"{cell.key}.jsonl"
+
+
 def archive_results(root: str | Path, dest: str | Path) -> dict[str, int]:
     """Add the finished episodes of every cell under the results folder ``root`` to the archive
     ``dest``; returns {cell key: episodes newly archived} for the cells that gained some."""
@@ -81,7 +86,7 @@ def archive_results(root: str | Path, dest: str | Path) -> dict[str, int]:
         cell = cell_from_params(params)
         found, _ = scan_episodes(cell, root)
         done = {i: r for i, r in found.items() if episode_outcome(r) != "error"}
-        path = Path(dest) / f"{cell.key}.jsonl"
+        path = _archive_path(cell, dest)
         kept: dict[int, dict] = read_archive(path)[1] if path.exists() else {}
         new = {i: r for i, r in done.items() if i not in kept}
         if not new:
@@ -97,7 +102,7 @@ def archive_results(root: str | Path, dest: str | Path) -> dict[str, int]:
 def archived_episodes(cell, dest: str | Path) -> dict[int, dict]:
     """{index: record} of the archived episodes of ``cell`` among its first ``cell.episodes``
     (successes and failures only: errors are never archived); {} when it has no archive."""
-    path = Path(dest) / f"{cell.key}.jsonl"
+    path = _archive_path(cell, dest)
     if not path.exists():
         return {}
     return {i: rec for i, rec in read_archive(path)[1].items() if i < cell.episodes}
@@ -108,7 +113,7 @@ def restore_cell(cell, root: str | Path, dest: str | Path) -> int:
     folder ``root`` lacks; returns how many. No archive for the cell: 0."""
     from robustvla.eval.harness import _write_json_atomic, cell_dir  # cycle: the harness restores from here
 
-    path = Path(dest) / f"{cell.key}.jsonl"
+    path = _archive_path(cell, dest)
     if not path.exists():
         return 0
     _, records, damaged = read_archive(path)

@@ -50,10 +50,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from robustvla.eval.archive import archive_dir, restore_cell
-from robustvla.procs import PARENT_POLL_S, exit_with_parent  # noqa: F401 (PARENT_POLL_S: the pool's poll period)
 from robustvla.eval.rollout import RandomPolicy, _reset_policy, check_chunk, rollout
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.eval.stats import wilson_interval
+from robustvla.procs import exit_with_parent
 from robustvla.profiles import PROJECT_ROOT
 
 EXECUTORS = ("process", "ray")
