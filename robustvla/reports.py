@@ -4,7 +4,8 @@ data committed under ``reports/<profile>/`` (``robustvla reproduce --from-commit
 Committed data, per notebook:
 
 - ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell) -> ``fig3a_noise_sweep.png``;
-- ``03_training_dynamics``: ``training_dynamics_<method>.csv`` (metrics by step) ->
+- ``03_training_dynamics``: ``training_dynamics_<method>_seed<seed>.csv`` (metrics by step of
+  Table 1's fine-tunes) and ``training_dynamics_run.json`` -> ``training_dynamics.md`` and
   ``fig12_training_dynamics.png``;
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
@@ -64,21 +65,27 @@ def write_noise_sweep_figure(df: pd.DataFrame, out_dir: Path, profile: str | Pro
     return path
 
 
-def save_training_histories(histories: dict[str, pd.DataFrame], out_dir: Path) -> list[Path]:
-    """Each method's training metrics by step as ``training_dynamics_<method>.csv``."""
-    paths = []
-    for method, h in histories.items():
-        paths.append(Path(out_dir) / f"training_dynamics_{method}.csv")
-        h.to_csv(paths[-1])
-    return paths
+DYNAMICS_RUN = "training_dynamics_run.json"
 
 
-def write_training_dynamics_figure(histories: dict[str, pd.DataFrame], out_dir: Path) -> Path:
-    """Fig. 12 (``fig12_training_dynamics.png``), smoothed over 1/50 of the longest run."""
+def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Fig. 12 (``fig12_training_dynamics.png``, smoothed over 1/50 of the longest run) and
+    ``training_dynamics.md`` from each run's metrics by step, which are saved beside them as
+    ``training_dynamics_<method>_seed<seed>.csv`` with ``made`` (command, machine, runs) in
+    ``training_dynamics_run.json``."""
+    from robustvla.robust.dynamics import dynamics_markdown, dynamics_summary
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    for key, h in histories.items():
+        h.to_csv(out_dir / f"training_dynamics_{key}.csv")
+    (out_dir / DYNAMICS_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
     last = max((int(h.index.max()) for h in histories.values() if len(h)), default=1)
-    path = Path(out_dir) / "fig12_training_dynamics.png"
-    training_dynamics_figure(histories, smooth=max(1, last // 50)).savefig(path, dpi=120)
-    return path
+    fig = out_dir / "fig12_training_dynamics.png"
+    training_dynamics_figure(histories, smooth=max(1, last // 50)).savefig(fig, dpi=120)
+    md = out_dir / "training_dynamics.md"
+    md.write_text(dynamics_markdown(dynamics_summary(histories), prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("runs")))
+    return [md, fig]
 
 
 def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
@@ -88,8 +95,10 @@ def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
 
 def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
     files = sorted(out_dir.glob("training_dynamics_*.csv"))
+    if not files or not (out_dir / DYNAMICS_RUN).exists():
+        return []
     histories = {f.stem.removeprefix("training_dynamics_"): pd.read_csv(f, index_col=0) for f in files}
-    return [write_training_dynamics_figure(histories, out_dir)] if histories else []
+    return write_training_dynamics_report(histories, out_dir, prof, json.loads((out_dir / DYNAMICS_RUN).read_text()))
 
 
 def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:

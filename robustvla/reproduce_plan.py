@@ -197,6 +197,13 @@ def _table1_items(prof: Profile, dataset, base: str | None, runs: list) -> list[
     return items
 
 
+def _dynamics_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Fig. 12's runs: Table 1's fine-tunes of its default columns, every seed (shared with Table 1)."""
+    from robustvla.robust.dynamics import DEFAULT_COLUMNS, dynamics_columns
+
+    return [_finetune_item(prof, dataset, base, runs, c.label, c.method, c.train_seed)[0] for c in dynamics_columns(prof, DEFAULT_COLUMNS)]
+
+
 def _control_and_robust(prof: Profile, dataset, base: str | None, runs: list) -> tuple[list[Item], list[str | None]]:
     """Table 1's control and RobustVLA at the first seed (the same fine-tunes as Table 1's, so
     shared with it): their items and policy specs (None while untrained)."""
@@ -318,7 +325,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
         "00_quickstart": [Item("one recorded random-action episode", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
         "01_perturbations": [Item("the 17 perturbations on one scene", "always run", minutes=NOTEBOOK_OVERHEAD_MIN)],
         "02_noise_sweep": [demos, base_item, *_noise_sweep_items(prof, dataset, base, runs)],
-        "03_training_dynamics": [demos, *(_train_item(m, pipeline.train_args(prof, dataset, method=m), runs)[0] for m in ("robustvla", "no_ucb"))],
+        "03_training_dynamics": [demos, base_item, *_dynamics_items(prof, dataset, base, runs)],
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
     plans["05_backbones"] = [demos, base_item, *_backbones_items(prof, dataset, base, runs)]

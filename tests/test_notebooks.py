@@ -10,6 +10,7 @@ import pytest
 
 from robustvla.notebooks import list_notebooks, run_notebook
 from robustvla.profiles import get_profile
+from robustvla.track.mlflow_runs import get_local_run
 from robustvla.track.rerun_rec import verify_rrd
 
 # slow; and one xdist worker runs them in order: later notebooks use the runs earlier ones made.
@@ -62,9 +63,16 @@ def _check_noise_sweep(out, prof):
 
 
 def _check_training_dynamics(out, prof):
-    for method in ("robustvla", "no_ucb"):
-        h = pd.read_csv(out / f"training_dynamics_{method}.csv", index_col=0)
-        assert h.index.max() == prof.train_steps and {"clean", "out", "in"} <= set(h.columns), method
+    """Table 1's fine-tunes, not runs of its own: RobustVLA at every seed and w/o UCB at the first."""
+    keys = [f"robustvla_seed{s}" for s in prof.table1_seeds] + [f"no_ucb_seed{prof.table1_seeds[0]}"]
+    assert sorted(p.stem.removeprefix("training_dynamics_") for p in out.glob("training_dynamics_*.csv")) == sorted(keys)
+    made = json.loads((out / "training_dynamics_run.json").read_text())
+    for key in keys:
+        h = pd.read_csv(out / f"training_dynamics_{key}.csv", index_col=0)
+        assert h.index.max() == prof.finetune_steps and {"clean", "out", "in"} <= set(h.columns), key
+        assert get_local_run(made["runs"][key]).data.params["train.init_from"], key  # a fine-tune of the baseline
+    report = (out / "training_dynamics.md").read_text()
+    assert all(f"| {key} | {made['runs'][key]} | {prof.finetune_steps:,} |" in report for key in keys)
     assert (out / "fig12_training_dynamics.png").stat().st_size > 1000
 
 
