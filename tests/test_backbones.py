@@ -200,6 +200,22 @@ def test_each_backbone_trains_and_acts_in_a_libero_episode(policy, n_action_step
     assert np.array_equal(np.stack(first.policy_actions), np.stack(again.policy_actions))  # greedy: deterministic
     assert runner.episode_counters == counts  # counted per episode (reset), not accumulated
 
+    # through the harness, as the sweeps run it: the cell executes what the policy returns per query
+    # (the OpenVLA-style head: 1, so every query sees a freshly rendered frame) and says so in its key
+    from robustvla.eval import harness
+    from robustvla.eval.specs import EnvSettings
+    from robustvla.eval.sweep import SweepConfig, build_cells
+
+    env = EnvSettings(resolution=64, n_action_steps=5, max_steps=10)
+    cell, wrapped = build_cells(SweepConfig(policies=[str(res.checkpoint_dir), harness.BYOVLA_PREFIX + str(res.checkpoint_dir)], env=env, episodes=1))
+    assert cell.env.n_action_steps == wrapped.env.n_action_steps == n_action_steps
+    try:
+        record = harness.run_episode(cell.to_params(), 0)
+    finally:
+        harness._close_cached_envs()
+    assert record["outcome"] != "error", record.get("error")
+    assert record["length"] == 10 and record["n_queries"] == 10 // n_action_steps
+
 
 def test_full_pi0_fast_has_exactly_lerobots_state_dict():
     """At "full" the model is lerobot's PI0FastPytorch (meta device: no memory, no hub)."""

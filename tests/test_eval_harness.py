@@ -262,3 +262,27 @@ def test_closing_a_workers_env_closes_the_distractor_scenes_built_on_it():
     finally:
         harness._close_cached_envs()
     assert scene._rs is None
+
+
+class _OneActionPolicy:
+    """Looks at images and returns one action per query (the OpenVLA-style head's shape)."""
+
+    needs_images = True
+
+    def reset(self, seed=None):
+        pass
+
+    def select_chunk(self, obs):
+        return np.zeros((1, 7), np.float32)
+
+
+def test_a_query_on_a_repeated_frame_is_an_error_not_an_episode():
+    """A policy returning fewer actions than the env's render period would see stale frames on
+    most queries: the rollout refuses (the harness records it as an error, never as a failure)."""
+    from robustvla.envs.toy import ToyCameraEnv
+    from robustvla.eval.rollout import rollout
+
+    with pytest.raises(ValueError, match="repeated frame: the env renders every 5 steps, the policy's last chunk executed 1 actions"):
+        rollout(ToyCameraEnv(render_every=5), _OneActionPolicy(), seed=0, max_steps=10, n_action_steps=5)
+    res = rollout(ToyCameraEnv(render_every=1), _OneActionPolicy(), seed=0, max_steps=10, n_action_steps=5)
+    assert res.length == 10 and res.n_queries == 10

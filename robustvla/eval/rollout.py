@@ -92,14 +92,18 @@ def rollout(
     if recording is not None and "task" in obs:
         recording.log_instruction(obs["task"])
     frames, executed, planned, queue = [], [], [], []
-    success, failure, n_queries, step, queried = False, None, 0, 0, False
+    success, failure, n_queries, step, queried, per_query = False, None, 0, 0, False, 0
     while step < limit:
         if not queue:
+            if not info.get("rendered", True) and getattr(policy, "needs_images", True):
+                raise ValueError(f"policy queried at step {step} on a repeated frame: the env renders every {getattr(base, 'render_every', '?')} steps, "
+                                 f"the policy's last chunk executed {per_query} actions; render every {per_query} steps (the actions executed per query)")
             t0 = time.perf_counter()
             chunk = check_chunk(policy.select_chunk(obs), action_dim)
             pol_s += time.perf_counter() - t0
             n_queries += 1
             queue = list(chunk[:n_action_steps])
+            per_query = len(queue)
             queried = True
             if keep_frames and "pixels" in obs and info.get("rendered", True):  # a new frame, not a repeat
                 frames.append(next(iter(obs["pixels"].values())))

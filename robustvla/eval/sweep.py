@@ -27,7 +27,7 @@ import pandas as pd
 import yaml
 
 from robustvla import perturbations as P
-from robustvla.eval.harness import EXECUTORS, cell_dir, cell_from_params, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
+from robustvla.eval.harness import BYOVLA_PREFIX, EXECUTORS, cell_dir, cell_from_params, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.profiles import get_profile
 
@@ -177,12 +177,21 @@ def build_cells(cfg: SweepConfig) -> list[Cell]:
 
 def policy_env(policy: str, env: EnvSettings, lerobot_env: str = "dataset") -> EnvSettings:
     """The env settings ``policy`` is evaluated with: ``env``, or for a ``lerobot:`` policy those
-    of its dataset (:func:`robustvla.policies.lerobot_policy.lerobot_env_settings`)."""
-    if not policy.startswith("lerobot:"):
-        return env
-    from robustvla.policies.lerobot_policy import lerobot_env_settings  # lerobot's config classes: a heavy import
+    of its dataset (:func:`robustvla.policies.lerobot_policy.lerobot_env_settings`). A checkpoint
+    that returns fewer actions per query than ``env.n_action_steps`` (the OpenVLA-style head: one)
+    gets that many, so every query sees a freshly rendered frame and its cells say what ran
+    (BYOVLA around it likewise)."""
+    if policy.startswith("lerobot:"):
+        from robustvla.policies.lerobot_policy import lerobot_env_settings  # lerobot's config classes: a heavy import
 
-    return lerobot_env_settings(policy, env, lerobot_env)
+        return lerobot_env_settings(policy, env, lerobot_env)
+    inner = policy.removeprefix(BYOVLA_PREFIX)
+    if inner in ("expert", "random") or inner.startswith("lerobot:"):
+        return env
+    from robustvla.policies import actions_per_query  # heavy: torch and lerobot
+
+    per_query = actions_per_query(inner)
+    return dataclasses.replace(env, n_action_steps=per_query) if per_query < env.n_action_steps else env
 
 
 def run_sweep(cfg: SweepConfig, root: Path | None = None, progress: bool = True) -> pd.DataFrame:

@@ -14,6 +14,7 @@ queries whose tokens did not decode are counted per episode in ``PolicyRunner.ep
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from pathlib import Path
 
@@ -106,6 +107,13 @@ def resolve_checkpoint(source: str | Path) -> Path:
         return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="checkpoints/last/pretrained_model"))
     except Exception as err:  # noqa: BLE001
         raise FileNotFoundError(f"MLflow run {source} has no checkpoints/last/pretrained_model artifact") from err
+
+
+def actions_per_query(source: str | Path) -> int:
+    """The actions a checkpoint's policy returns per query, its config's ``chunk_size`` (10 for
+    pi0 and pi0-FAST at the cpu profile; 1 for the OpenVLA-style head, which predicts one action
+    per query), read from ``config.json`` without loading the weights."""
+    return int(json.loads((resolve_checkpoint(source) / "config.json").read_text())["chunk_size"])
 
 
 class CheckpointError(ValueError):
