@@ -4,6 +4,7 @@ outputs, training with the trainer, acting in LIBERO, RobustVLA's bin search (ti
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -233,3 +234,15 @@ def test_full_pi0_fast_has_exactly_lerobots_state_dict():
         make_pi0_fast_config("tiny-vit")
     with pytest.raises(ValueError, match="valid sizes: tiny, small"):
         make_openvla_config("full")
+
+
+def test_undecodable_sequences_are_counted_per_cell_and_reported():
+    from robustvla.eval.backbones import decode_counts, decode_markdown
+
+    eps = pd.DataFrame({"policy": ["pi0-FAST"] * 3 + ["pi0"], "task": [0, 0, 1, 0], "perturbation": ["clean", "clean", "clean", "clean"], "index": [0, 1, 0, 0],
+                        "outcome": ["success", "failure", "error", "success"], "queries": [20, 30, 5, 20], "decode_failed": [0, 2, 5, None], "decode_relaxed": [1, 0, 0, None]})
+    counts = decode_counts(eps)
+    assert counts.to_dict("records") == [{"policy": "pi0-FAST", "task": 0, "perturbation": "clean", "episodes": 2, "queries": 50, "decode_failed": 2, "decode_relaxed": 1}]
+    text = "\n".join(decode_markdown(counts))
+    assert "| pi0-FAST | 1 | 50 | 2 (4.0%) | 1 (2.0%) |" in text and "| pi0-FAST | 0 | clean | 2 | 50 | 2 | 1 |" in text
+    assert decode_markdown(decode_counts(eps[eps.policy == "pi0"])) == []  # no token head: no section

@@ -177,6 +177,9 @@ def _check_backbones(out, prof):
     assert set(sweep.policy) == {"pi0", "pi0-FAST"} and set(sweep.level) == {0.0, *prof.levels}
     report = (out / "backbones.md").read_text()
     assert "| pi0-FAST |" in report and "comparable" in report and "pi0-FAST against pi0, paired per modality" in report and "s/query" in report
+    heads = eps[eps.policy != "pi0"]  # the token heads count their undecodable sequences per episode; pi0 has no such counter
+    assert heads.decode_failed.notna().all() and eps[eps.policy == "pi0"].decode_failed.isna().all() and (eps.queries > 0).all()
+    assert "## Undecodable action sequences (token heads)" in report and "| OpenVLA-style | " in report.split("## Undecodable")[1]
     assert (out / "fig3c_backbones.png").stat().st_size > 1000 and (out / "fig_pi0_vs_fast.png").stat().st_size > 1000
     rebuild_from_committed(prof, ["05_backbones"], reports_dir=out.parent, log=lambda _: None)
     assert (out / "backbones.md").read_text() == report

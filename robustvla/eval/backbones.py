@@ -109,9 +109,51 @@ def backbone_summary(eps: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], fast_gains: pd.DataFrame | None, speed: dict | None, made: dict) -> str:
+def decode_counts(eps: pd.DataFrame) -> pd.DataFrame:
+    """Per cell (policy, task, perturbation) of a token head: its episodes, queries, and the
+    queries whose action tokens did not decode (``decode_failed``: zero actions were executed,
+    the episode is scored as it went) or decoded with a wrong coefficient count
+    (``decode_relaxed``). Policies without the counters (pi0) have no rows."""
+    cols = ["policy", "task", "perturbation", "episodes", "queries", "decode_failed", "decode_relaxed"]
+    if "decode_failed" not in eps:
+        return pd.DataFrame(columns=cols)
+    mine = eps[(eps.outcome != "error") & eps.decode_failed.notna()]
+    if mine.empty:
+        return pd.DataFrame(columns=cols)
+    out = mine.groupby(["policy", "task", "perturbation"], sort=False).agg(episodes=("index", "size"), queries=("queries", "sum"), decode_failed=("decode_failed", "sum"),
+                                                                      decode_relaxed=("decode_relaxed", "sum")).reset_index()
+    return out.astype({k: int for k in ("episodes", "queries", "decode_failed", "decode_relaxed")})[cols]
+
+
+def decode_markdown(counts: pd.DataFrame) -> list[str]:
+    """The report's section on undecodable action sequences: per token head the totals, then every
+    cell with a failed or relaxed decode."""
+    if counts.empty:
+        return []
+    lines = ["", "## Undecodable action sequences (token heads)", "",
+             "A query whose tokens do not decode executes the all-zero chunk in the normalised action space (lerobot's choice for pi0-FAST) "
+             "and the episode is scored as it went; "
+             "a relaxed decode had the wrong number of coefficients (zero-padded or cut).", "",
+             "| backbone | cells | queries | failed decodes | relaxed decodes |", "|---|---|---|---|---|"]
+    for policy, g in counts.groupby("policy", sort=False):
+        q = int(g.queries.sum())
+        lines.append(f"| {policy} | {len(g)} | {q:,} | {int(g.decode_failed.sum()):,} ({100 * g.decode_failed.sum() / max(q, 1):.1f}%) | "
+                     f"{int(g.decode_relaxed.sum()):,} ({100 * g.decode_relaxed.sum() / max(q, 1):.1f}%) |")
+    bad = counts[(counts.decode_failed > 0) | (counts.decode_relaxed > 0)]
+    if bad.empty:
+        lines += ["", "No cell had a failed or relaxed decode."]
+    else:
+        lines += ["", f"Cells with a failed or relaxed decode ({len(bad)} of {len(counts)}):", "",
+                  "| backbone | task | row | episodes | queries | failed | relaxed |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {r.policy} | {r.task} | {r.perturbation} | {r.episodes} | {r.queries:,} | {r.decode_failed:,} | {r.decode_relaxed:,} |" for r in bad.itertuples()]
+    return lines
+
+
+def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], fast_gains: pd.DataFrame | None, speed: dict | None, made: dict,
+                       decodes: pd.DataFrame | None = None) -> str:
     """The report: clean success and comparability, per-modality success and drop, each backbone
-    against pi0 per modality (paired, McNemar), the noise-level gap, and the inference cost."""
+    against pi0 per modality (paired, McNemar), the noise-level gap, the inference cost, and the
+    token heads' undecodable sequences per cell (``decodes``: :func:`decode_counts`)."""
     from robustvla.eval.versus import modality_verdicts
 
     lines = ["# Three backbones (paper Fig. 3c; appendix fig:robust_test_step)", "",
@@ -147,8 +189,10 @@ def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], f
                 continue
             e = episodes.get(label)
             lines.append(f"| {label} | {q['median']:.4f} [{q['q25']:.4f}, {q['q75']:.4f}] | {e['median']:.2f} |" if e else f"| {label} | {q['median']:.4f} [{q['q25']:.4f}, {q['q75']:.4f}] | - |")
+    if decodes is not None:
+        lines += decode_markdown(decodes)
     return "\n".join(lines) + "\n"
 
 
 __all__ = ["BACKBONES", "BYOVLA_ROWS_MODALITIES", "COMPARABLE_CLEAN", "OPENVLA_COLUMNS", "backbone_policies", "backbone_rows", "backbone_summary", "backbones_config",
-           "backbones_markdown", "byovla_rows", "fast_sweep_config", "openvla_policies"]
+           "backbones_markdown", "byovla_rows", "decode_counts", "decode_markdown", "fast_sweep_config", "openvla_policies"]

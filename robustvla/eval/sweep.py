@@ -243,14 +243,17 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-LABELLED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason")
+LABELLED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason",
+                            "queries", "decode_failed", "decode_relaxed")  # the last two: the token heads' per-episode counts (robustvla.policies.autoregressive), empty for pi0
 
 
 def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
     """One row per stored episode of the sweep's cells (:data:`LABELLED_EPISODE_COLUMNS`):
     ``policy`` is the label of its spec in ``labels`` ({label: spec}), ``checkpoint`` the policy
     version its results are keyed by, ``perturbation`` the cell's spec as written,
-    ``perturbations`` what the episode drew (a mixed cell's pair), ``outcome`` success / failure / error."""
+    ``perturbations`` what the episode drew (a mixed cell's pair), ``outcome`` success / failure / error,
+    ``queries`` the policy queries it made, ``decode_failed`` / ``decode_relaxed`` how many of them a
+    token head could not decode / decoded with a wrong coefficient count (empty for other heads)."""
     by_spec = {spec: label for label, spec in labels.items()}
     rows = []
     for cell in build_cells(cfg):
@@ -258,7 +261,8 @@ def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) 
             outcome = episode_outcome(ep)
             rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
                          "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed", "perturbations")}, "outcome": outcome,
-                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason")})
+                         "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason"),
+                         "queries": ep.get("n_queries"), "decode_failed": ep.get("decode_failed"), "decode_relaxed": ep.get("decode_relaxed")})
     return pd.DataFrame(rows, columns=list(LABELLED_EPISODE_COLUMNS))
 
 
