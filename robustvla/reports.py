@@ -3,7 +3,9 @@ data committed under ``reports/<profile>/`` (``robustvla reproduce --from-commit
 
 Committed data, per notebook:
 
-- ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell) -> ``fig3a_noise_sweep.png``;
+- ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell), ``fig3a_noise_sweep_episodes.csv``
+  (one row per episode) and ``fig3a_noise_sweep_run.json`` -> ``noise_sweep.md`` and
+  ``fig3a_noise_sweep.png``;
 - ``03_training_dynamics``: ``training_dynamics_<method>_seed<seed>.csv`` (metrics by step of
   Table 1's fine-tunes) and ``training_dynamics_run.json`` -> ``training_dynamics.md`` and
   ``fig12_training_dynamics.png``;
@@ -42,13 +44,13 @@ from pathlib import Path
 import pandas as pd
 
 from robustvla.eval.mixed import MIXED_COLUMNS, PAPER_GAIN, mixed_markdown, mixed_statistics
+from robustvla.eval.noise_sweep import EXPERT_LABEL, noise_sweep_markdown, noise_sweep_table
 from robustvla.eval.table1 import Table1Run, write_table1_report
 from robustvla.plots import mixed_figure, noise_sweep_figure
 from robustvla.plots.training import training_dynamics_figure
 from robustvla.profiles import Profile, get_profile
 
-NOISE_SWEEP_CSV = "fig3a_noise_sweep.csv"
-EXPERT_LABEL = "scripted expert (privileged)"
+NOISE_SWEEP_CSV, NOISE_SWEEP_EPISODES_CSV, NOISE_SWEEP_RUN = "fig3a_noise_sweep.csv", "fig3a_noise_sweep_episodes.csv", "fig3a_noise_sweep_run.json"
 NEEDS_SIMULATOR = {"00_quickstart": "records a live episode", "01_perturbations": "renders live scenes"}
 
 
@@ -63,6 +65,19 @@ def write_noise_sweep_figure(df: pd.DataFrame, out_dir: Path, profile: str | Pro
     path = Path(out_dir) / "fig3a_noise_sweep.png"
     noise_sweep_figure(df, labels=labels, title=title).savefig(path, dpi=120)
     return path
+
+
+def write_noise_sweep_report(cells: pd.DataFrame, episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Fig. 3a and ``noise_sweep.md`` (:func:`robustvla.eval.noise_sweep.noise_sweep_markdown`) from
+    the sweep's cells (``fig3a_noise_sweep.csv``) and episodes (``fig3a_noise_sweep_episodes.csv``),
+    saved beside them with ``made`` (command, machine, cost) in ``fig3a_noise_sweep_run.json``."""
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    cells.to_csv(out_dir / NOISE_SWEEP_CSV, index=False)
+    _save_episodes(out_dir, episodes, made, NOISE_SWEEP_EPISODES_CSV, NOISE_SWEEP_RUN)
+    md = out_dir / "noise_sweep.md"
+    md.write_text(noise_sweep_markdown(noise_sweep_table(cells), {**made, "profile": prof.name}))
+    return [md, write_noise_sweep_figure(cells, out_dir, prof)]
 
 
 DYNAMICS_RUN = "training_dynamics_run.json"
@@ -85,12 +100,18 @@ def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: 
     training_dynamics_figure(histories, smooth=max(1, last // 50)).savefig(fig, dpi=120)
     md = out_dir / "training_dynamics.md"
     md.write_text(dynamics_markdown(dynamics_summary(histories), prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("runs")))
+    _append_cost(md, made)
     return [md, fig]
 
 
 def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
     csv = out_dir / NOISE_SWEEP_CSV
-    return [write_noise_sweep_figure(pd.read_csv(csv), out_dir, prof)] if csv.exists() else []
+    if not csv.exists():
+        return []
+    if not (out_dir / NOISE_SWEEP_RUN).exists():  # a sweep committed before its report existed: the figure only
+        return [write_noise_sweep_figure(pd.read_csv(csv), out_dir, prof)]
+    return _rebuild_episodes(out_dir, prof, NOISE_SWEEP_EPISODES_CSV, NOISE_SWEEP_RUN,
+                             lambda episodes, d, p, made: write_noise_sweep_report(pd.read_csv(csv), episodes, d, p, made))
 
 
 def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
@@ -128,6 +149,16 @@ def write_render_check_report(episodes: pd.DataFrame, out_dir: Path, profile: st
 MIXED_CSV, MIXED_RUN = "mixed_episodes.csv", "mixed_run.json"
 
 
+def _append_cost(md: Path, made: dict) -> None:
+    """The "Cost of this run" section (:func:`robustvla.eval.costs.cost_markdown`) at the end of a
+    report whose ``made`` has a cost record (runs before it have none: nothing is added)."""
+    from robustvla.eval.costs import cost_markdown
+
+    lines = cost_markdown(made.get("cost"))
+    if lines:
+        md.write_text(md.read_text().rstrip("\n") + "\n" + "\n".join(lines) + "\n")
+
+
 def _save_episodes(out_dir: Path, episodes: pd.DataFrame, made: dict, csv: str, run: str, sort_keys: bool = True) -> None:
     """A report's data: one row per episode (``csv``) and how it was made (``run``, JSON)."""
     episodes.to_csv(out_dir / csv, index=False)
@@ -151,6 +182,7 @@ def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pro
     stats = mixed_statistics(episodes, control)
     md = out_dir / "mixed.md"
     md.write_text(mixed_markdown(stats, prof, made.get("command", "?"), made.get("machine", "?"), control))
+    _append_cost(md, made)
     fig = out_dir / "fig4c_mixed.png"
     mixed_figure(stats, control, paper_gain=PAPER_GAIN, title=f"Mixed perturbations: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
     return [md, fig]
@@ -178,6 +210,7 @@ def write_robust_sweep_report(episodes: pd.DataFrame, out_dir: Path, profile: st
     tests = robust_sweep_tests(episodes, control, treated)
     md = out_dir / "robust_sweep.md"
     md.write_text(robust_sweep_markdown(gains, tests, prof, made.get("command", "?"), made.get("machine", "?"), control, treated))
+    _append_cost(md, made)
     fig = out_dir / "fig_robust_sweep.png"
     robust_sweep_figure(gains, control, treated, title=f"{control} vs {treated} under varying noise: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
     return [md, fig]
@@ -207,6 +240,7 @@ def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str 
     corr = loss_success_correlation(points)
     md = out_dir / "action_eps.md"
     md.write_text(eps_markdown(success, points, corr, prof, made))
+    _append_cost(md, made)
     fig = out_dir / "fig_loss_success.png"
     loss_success_figure(points, corr, title=f"Loss vs action success: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
     return [md, fig]
@@ -248,6 +282,7 @@ def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str |
     md = out_dir / "backbones.md"
     decodes = pd.concat([decode_counts(episodes), *([decode_counts(sweep)] if sweep is not None else [])], ignore_index=True)
     md.write_text(backbones_markdown(summary, versus, gains, speed, {**made, "profile": prof.name}, decodes))
+    _append_cost(md, made)
     paths = [md, out_dir / "fig3c_backbones.png"]
     backbones_figure(summary, title=f"Backbones: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(paths[-1], dpi=120)
     if gains is not None and len(gains):
@@ -288,6 +323,7 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
             lines += [f"## {control} against {other}", "", table1_markdown(tables[other], control, other), ""]
     md = out_dir / "openvla_table.md"
     md.write_text("\n".join(lines))
+    _append_cost(md, made)
     paths = [md]
     if robust in tables:
         paths.append(out_dir / "table7_openvla.png")
@@ -314,6 +350,7 @@ def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profi
     stats = fr5_statistics(episodes, control)
     md = out_dir / "fr5.md"
     md.write_text(fr5_markdown(stats, {**made, "profile": prof.name}, control))
+    _append_cost(md, made)
     fig = out_dir / "fig5_fr5.png"
     fr5_figure(stats, title=f"FR5 twin: tasks {list(prof.fr5_tasks)}, profile {prof.name}").savefig(fig, dpi=120)
     return [md, fig]

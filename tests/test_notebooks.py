@@ -60,6 +60,15 @@ def _check_noise_sweep(out, prof):
     assert len(df) == 3 * per_policy and set(df.label) == {"pi0", "scripted expert (privileged)", "OpenVLA-style"} and df.policy.nunique() == 3
     assert (df[df.label != "OpenVLA-style"].episodes_done == prof.sweep_episodes).all() and (df[df.label == "OpenVLA-style"].episodes_done == prof.backbone_episodes).all()
     assert (out / "fig3a_noise_sweep.png").stat().st_size > 1000
+    eps = pd.read_csv(out / "fig3a_noise_sweep_episodes.csv")
+    assert len(eps) == df.episodes_done.sum() and set(eps.policy) == set(df.label) and eps.finished_at.notna().all()
+    report = (out / "noise_sweep.md").read_text()
+    assert all(f"## {name} (" in report for name in prof.sweep_perturbations) and "## Drop from clean at the strongest level" in report
+    assert f"## Cost of this run\n\n- Evaluation: {len(eps):,} new episodes" in report  # a fresh store: every episode is this run's
+    from robustvla.reports import rebuild_from_committed
+
+    rebuild_from_committed(prof, ["02_noise_sweep"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "noise_sweep.md").read_text() == report
 
 
 def _check_training_dynamics(out, prof):

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from robustvla import perturbations as P
+from robustvla.eval.costs import COST_EPISODE_COLUMNS
 from robustvla.eval.stats import wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
@@ -31,7 +32,7 @@ PAPER_ACTION_AVERAGE = {"pi0": 44.5, "eps=0.015": 51.8, "eps=0.03": 53.3, "eps=0
 PAPER_R = -0.953
 LOSS_EPS = 0.03  # the fixed ball of the held-out loss, for every model
 LOSS_STEPS = 3
-EPS_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason")
+EPS_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason", *COST_EPISODE_COLUMNS)  # the last: when and where each was computed (robustvla.eval.costs)
 
 
 def table1_eps_space() -> str:

@@ -626,6 +626,7 @@ def run_cells(
         for position, ep in run_map(jobs, workers, threads_per_worker):
             cell = job_cells[position]
             ep.setdefault("machine", machine)  # which machine computed it: an archive gathers episodes from several
+            ep.setdefault("finished_at", round(time.time(), 3))  # when (UNIX s): a report tells its run's new episodes from reused ones
             _write_json_atomic(cell_dir(cell, root) / "episodes" / f"{ep['index']:05d}.json", ep)
             bar.update(1)
             remaining[cell.key] -= 1

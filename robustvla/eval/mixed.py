@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from robustvla.eval.costs import COST_EPISODE_COLUMNS
 from robustvla.eval.stats import mcnemar_exact, paired_difference, paired_proportion_difference, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
@@ -44,7 +45,7 @@ def mixed_config(profile, policies: list[str], episodes: int | None = None, work
     })
 
 
-MIXED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason")
+MIXED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason", *COST_EPISODE_COLUMNS)  # the last: when and where each was computed (robustvla.eval.costs)
 
 
 def mixed_episode_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from robustvla.eval.costs import COST_EPISODE_COLUMNS
 from robustvla.eval.stats import mcnemar_exact, paired_proportion_difference, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
@@ -28,7 +29,7 @@ from robustvla.profiles import get_profile
 ROBUST_SWEEP_COLUMNS = ("pi0", "RobustVLA")  # Table 1's labels; the first is the control
 # the paper's endpoint gains (points) per perturbation: {unified level: RobustVLA - pi0}
 PAPER_GAINS = {"action/gaussian": {0.005: 1.3, 0.05: 8.7}, "observation/gaussian": {0.039: 1.9, 0.35: 74.7}}
-ROBUST_SWEEP_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "level", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason")
+ROBUST_SWEEP_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "level", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason", *COST_EPISODE_COLUMNS)  # the last: when and where each was computed (robustvla.eval.costs)
 
 
 def robust_sweep_perturbations(levels: dict[str, tuple[float, ...]]) -> list[str]:

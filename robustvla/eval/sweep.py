@@ -244,7 +244,7 @@ def episode_table(root: Path, cells: list[Cell]) -> pd.DataFrame:
 
 
 LABELLED_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "perturbations", "outcome", "success", "length", "failure_reason",
-                            "queries", "decode_failed", "decode_relaxed")  # the last two: the token heads' per-episode counts (robustvla.policies.autoregressive), empty for pi0
+                            "queries", "decode_failed", "decode_relaxed", "seconds", "machine", "finished_at")
 
 
 def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
@@ -253,7 +253,9 @@ def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) 
     version its results are keyed by, ``perturbation`` the cell's spec as written,
     ``perturbations`` what the episode drew (a mixed cell's pair), ``outcome`` success / failure / error,
     ``queries`` the policy queries it made, ``decode_failed`` / ``decode_relaxed`` how many of them a
-    token head could not decode / decoded with a wrong coefficient count (empty for other heads)."""
+    token head could not decode / decoded with a wrong coefficient count (empty for other heads),
+    ``seconds`` its policy and env time, ``machine`` and ``finished_at`` (UNIX s) where and when it
+    was computed (empty in records older than the field: :mod:`robustvla.eval.costs`)."""
     by_spec = {spec: label for label, spec in labels.items()}
     rows = []
     for cell in build_cells(cfg):
@@ -262,7 +264,8 @@ def labelled_episode_rows(root: Path, cfg: SweepConfig, labels: dict[str, str]) 
             rows.append({"policy": by_spec.get(cell.policy, cell.policy), "spec": cell.policy, "checkpoint": cell.policy_version, "suite": cell.suite, "task": cell.task,
                          "perturbation": cell.perturbation, **{k: ep.get(k) for k in ("index", "init_state", "seed", "perturbations")}, "outcome": outcome,
                          "success": outcome == "success", "length": ep.get("length"), "failure_reason": ep.get("failure_reason"),
-                         "queries": ep.get("n_queries"), "decode_failed": ep.get("decode_failed"), "decode_relaxed": ep.get("decode_relaxed")})
+                         "queries": ep.get("n_queries"), "decode_failed": ep.get("decode_failed"), "decode_relaxed": ep.get("decode_relaxed"),
+                         "seconds": (ep.get("policy_seconds") or 0.0) + (ep.get("env_seconds") or 0.0), "machine": ep.get("machine"), "finished_at": ep.get("finished_at")})
     return pd.DataFrame(rows, columns=list(LABELLED_EPISODE_COLUMNS))
 
 

@@ -1,0 +1,35 @@
+"""A report's cost: new episodes against reused ones, trained runs against found ones."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+
+from robustvla.eval.costs import cost_markdown, run_costs, training_costs
+
+
+def test_new_episodes_are_those_written_after_the_run_started():
+    eps = pd.DataFrame({"finished_at": [10.0, 20.0, 30.0, np.nan], "seconds": [60.0, 120.0, 30.0, 99.0], "machine": ["A", "A", "B", None]})
+    cost = run_costs(eps, since=15.0, now=135.0)
+    assert cost["episodes"] == 4 and cost["new_episodes"] == 2 and cost["wall_minutes"] == 2.0
+    assert cost["new_by_machine"] == {"A": {"episodes": 1, "compute_minutes": 2.0}, "B": {"episodes": 1, "compute_minutes": 0.5}}
+    text = "\n".join(cost_markdown(cost))
+    assert "- Evaluation: 2 new episodes (1 on A (2.0 min of policy and env time); 1 on B (0.5 min of policy and env time)); 2 of the report's 4 were reused" in text
+    assert "- Training: none (no learned policy)." in text and cost_markdown(None) == []
+    old = eps.drop(columns=["finished_at"])  # records older than the field: nothing counts as new
+    assert run_costs(old, since=0.0, now=60.0)["new_episodes"] == 0
+
+
+def test_a_run_started_after_the_report_is_trained_by_it(mlflow_store):
+    import mlflow
+
+    before = time.time() - 1
+    with mlflow.start_run() as run:
+        pass
+    policies = {"pi0": f"mlflow:{run.info.run_id}", "expert": "expert"}
+    now, later = training_costs(policies, before), training_costs(policies, time.time() + 60)
+    assert [t["label"] for t in now] == ["pi0"] and now[0]["trained_now"] and not later[0]["trained_now"]
+    text = "\n".join(cost_markdown(run_costs(pd.DataFrame({"finished_at": [], "seconds": [], "machine": []}), before, policies)))
+    assert f"- Training: pi0 (0.0 min, run `{run.info.run_id}`) trained by this run." in text
