@@ -141,27 +141,60 @@ def fr5_demos(profile: str | Profile, root: str | Path | None = None) -> Path:
 def fr5_baseline_policy(profile: str | Profile, progress: bool = True) -> str:
     """``mlflow:<run_id>`` of a multi-task pi0 trained from scratch on the FR5 demos, with the
     LIBERO baseline's budget and settings (as the paper trains its real-robot pi0 on its own demos)."""
-    from robustvla.robust.trainer import train  # heavy: torch and lerobot
-
-    prof = get_profile(profile)
-    import_committed_runs(prof)
-    found = imported_without_demos(prof, train_args(prof, fr5_demos_path(prof)))
-    return found or run_policy(train(train_args(prof, fr5_demos(prof)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
+    return _scratch_policy(profile, fr5_demo_config(profile), progress)
 
 
 def fr5_finetuned_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
     """The FR5 baseline fine-tuned under Table 1's protocol with ``method`` (``baseline``: the control)."""
-    from robustvla.robust.trainer import train  # heavy: torch and lerobot
-
-    prof = get_profile(profile)
-    base = fr5_baseline_policy(prof, progress=progress)
-    found = imported_without_demos(prof, finetune_args(prof, fr5_demos_path(prof), method, base, seed=seed))
-    return found or run_policy(train(finetune_args(prof, fr5_demos(prof), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
+    return _finetuned_on(profile, fr5_demo_config(profile), method, progress, seed)
 
 
 def fr5_demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
     """Where the profile's FR5 dataset is (or will be), beside the LIBERO one."""
-    return demos_path(profile, root).parent / fr5_demo_config(profile).name
+    return _demos_path_of(profile, fr5_demo_config(profile), root)
+
+
+def fr5_scaling_demo_config(profile: str | Profile, demos: int):
+    """Fig. 6's demonstrations: ``demos`` of the profile's ``fr5_scaling_task`` alone."""
+    from robustvla.data import DemoConfig  # heavy: mujoco
+
+    prof = get_profile(profile)
+    return DemoConfig(suite="fr5", tasks=(prof.fr5_scaling_task,), episodes=int(demos), **prof.env_kwargs())
+
+
+def fr5_scaling_policy(profile: str | Profile, demos: int, method: str, progress: bool = True, seed: int = 0) -> str:
+    """Fig. 6: a pi0 trained from scratch on ``demos`` demonstrations of the scaling task (the
+    LIBERO baseline's budget), fine-tuned under Table 1's protocol with ``method``."""
+    return _finetuned_on(profile, fr5_scaling_demo_config(profile, demos), method, progress, seed)
+
+
+def fr5_scaling_demos_path(profile: str | Profile, demos: int, root: str | Path | None = None) -> Path:
+    return _demos_path_of(profile, fr5_scaling_demo_config(profile, demos), root)
+
+
+def _demos_path_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:
+    """Where the demonstrations ``cfg`` are (or will be), beside the LIBERO ones."""
+    return demos_path(profile, root).parent / cfg.name
+
+
+def _scratch_policy(profile: str | Profile, cfg, progress: bool = True) -> str:
+    """``mlflow:<run_id>`` of a pi0 trained from scratch on the demonstrations ``cfg`` (built when missing)."""
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
+
+    prof = get_profile(profile)
+    import_committed_runs(prof)
+    found = imported_without_demos(prof, train_args(prof, _demos_path_of(prof, cfg)))
+    return found or run_policy(train(train_args(prof, _demos_of(prof, cfg)), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
+
+
+def _finetuned_on(profile: str | Profile, cfg, method: str, progress: bool = True, seed: int = 0) -> str:
+    """:func:`_scratch_policy` of ``cfg`` fine-tuned under Table 1's protocol with ``method``."""
+    from robustvla.robust.trainer import train  # heavy: torch and lerobot
+
+    prof = get_profile(profile)
+    base = _scratch_policy(prof, cfg, progress=progress)
+    found = imported_without_demos(prof, finetune_args(prof, _demos_path_of(prof, cfg), method, base, seed=seed))
+    return found or run_policy(train(finetune_args(prof, _demos_of(prof, cfg), method, base, seed=seed), progress=progress, reuse_imported=REUSE_IMPORTED).run_id)
 
 
 def imported_without_demos(profile: str | Profile, args, method_kwargs: dict | None = None) -> str | None:

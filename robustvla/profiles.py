@@ -79,6 +79,9 @@ class Profile:
     fr5_tasks: tuple[int, ...] = (0, 1, 2, 3)
     fr5_demos_per_task: int = 25
     fr5_trials: int = 10  # paired trials per task per noise modality (and clean)
+    # Fig. 6 (14_fr5_scaling): pi0 and RobustVLA on 25 / 50 / 100 demos of one task (the paper's task 1)
+    fr5_scaling_demos: tuple[int, ...] = (25, 50, 100)
+    fr5_scaling_task: int = 0  # the FR5 task index (robustvla.envs.fr5.TASKS): 0 is the paper's task 1, the blue bowl
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -146,6 +149,8 @@ PROFILES: dict[str, Profile] = {
         fr5_tasks=(1,),
         fr5_demos_per_task=2,
         fr5_trials=1,
+        fr5_scaling_demos=(1, 3),  # not fr5_demos_per_task: its own datasets and runs, as at cpu
+        fr5_scaling_task=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

@@ -30,7 +30,9 @@ Committed data, per notebook:
   ``inference_speed.md`` and ``fig4b_inference_speed.png``;
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
   ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``;
-- ``13_fr5``: ``fr5_episodes.csv`` (one row per trial) and ``fr5_run.json`` -> ``fr5.md`` and ``fig5_fr5.png``.
+- ``13_fr5``: ``fr5_episodes.csv`` (one row per trial) and ``fr5_run.json`` -> ``fr5.md`` and ``fig5_fr5.png``;
+- ``14_fr5_scaling``: ``fr5_scaling_episodes.csv`` (one row per trial) and ``fr5_scaling_run.json`` ->
+  ``fr5_scaling.md`` and ``fig6_fr5_scaling.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -356,6 +358,31 @@ def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profi
     return [md, fig]
 
 
+FR5_SCALING_CSV, FR5_SCALING_RUN = "fr5_scaling_episodes.csv", "fr5_scaling_run.json"
+
+
+def write_fr5_scaling_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """Fig. 6 (``fig6_fr5_scaling.png``) and ``fr5_scaling.md`` from one row per trial
+    (:func:`robustvla.eval.fr5_scaling.scaling_rows`), saved beside them with ``made``."""
+    from robustvla.eval.fr5_scaling import scaling_markdown, scaling_statistics
+    from robustvla.plots.fr5 import fr5_scaling_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, FR5_SCALING_CSV, FR5_SCALING_RUN)
+    stats = scaling_statistics(episodes)
+    md = out_dir / "fr5_scaling.md"
+    md.write_text(scaling_markdown(stats, {**made, "profile": prof.name}))
+    _append_cost(md, made)
+    fig = out_dir / "fig6_fr5_scaling.png"
+    fr5_scaling_figure(stats, title=f"FR5 twin, task {made.get('task', '?')}: more demonstrations, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_fr5_scaling(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, FR5_SCALING_CSV, FR5_SCALING_RUN, write_fr5_scaling_report)
+
+
 def _rebuild_fr5(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, FR5_CSV, FR5_RUN, write_fr5_report)
 
@@ -407,7 +434,8 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
 
 
 REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
-              "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus, "13_fr5": _rebuild_fr5}
+              "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus, "13_fr5": _rebuild_fr5,
+              "14_fr5_scaling": _rebuild_fr5_scaling}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

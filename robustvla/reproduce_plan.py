@@ -314,6 +314,28 @@ def _fr5_items(prof: Profile, runs: list) -> list[Item]:
     return items
 
 
+def _fr5_scaling_items(prof: Profile, runs: list) -> list[Item]:
+    """Fig. 6: per demo count, the scaling task's demos, a pi0 from scratch on them, its control and
+    RobustVLA fine-tunes; then their trials on that task."""
+    from robustvla.eval.fr5_scaling import SCALING_METHODS, scaling_configs, scaling_label
+
+    items, specs = [], []
+    for n in prof.fr5_scaling_demos:
+        cfg = pipeline.fr5_scaling_demo_config(prof, n)
+        path = pipeline.fr5_scaling_demos_path(prof, n)
+        done = (path / MANIFEST).exists()
+        items.append(Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks)))
+        base_item, base = _train_item(f"FR5 pi0 from scratch on {n} demos", pipeline.train_args(prof, path), runs)
+        items.append(base_item)
+        for col, method in SCALING_METHODS.items():
+            item, spec = _finetune_item(prof, path, base, runs, f"FR5 {scaling_label(col, n)}", method, prof.table1_seeds[0])
+            items.append(item)
+            specs.append(spec)
+    shapes = scaling_configs(prof, ["expert"])  # one sweep per trial count
+    items += [_cells_item(f"FR5 scaling trials ({c.episodes} per row)", _sweep(lambda p, i=i: scaling_configs(prof, p)[i], specs)) for i, c in enumerate(shapes)]
+    return items
+
+
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
@@ -337,6 +359,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     plans["11_inference_speed"] = [demos, base_item, mixed[2], mixed[3], Item("timing pi0, RobustVLA and BYOVLA(pi0)", "always run", minutes=10)]
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]
     plans["13_fr5"] = _fr5_items(prof, runs)
+    plans["14_fr5_scaling"] = _fr5_scaling_items(prof, runs)
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
 

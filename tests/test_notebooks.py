@@ -225,6 +225,22 @@ def _check_fr5(out, prof):
     assert (out / "fr5.md").read_text() == report
 
 
+def _check_fr5_scaling(out, prof):
+    from robustvla.eval.fr5_eval import fr5_row_trials
+    from robustvla.reports import rebuild_from_committed
+
+    eps = pd.read_csv(out / "fr5_scaling_episodes.csv")
+    assert set(eps.task) == {prof.fr5_scaling_task} and set(eps.demos) == set(prof.fr5_scaling_demos) and set(eps.column) == {"pi0", "RobustVLA"}
+    assert len(eps) == 2 * len(prof.fr5_scaling_demos) * sum(fr5_row_trials(prof.fr5_trials).values())
+    assert eps.groupby(["demos", "column"]).checkpoint.nunique().eq(1).all() and eps.checkpoint.nunique() == 2 * len(prof.fr5_scaling_demos)  # one model per (N, column)
+    assert (eps.groupby(["perturbation", "index"]).seed.nunique() == 1).all()  # paired across policies and demo counts
+    report = (out / "fr5_scaling.md").read_text()
+    assert all(f"| {n} | RobustVLA |" in report for n in prof.fr5_scaling_demos) and "## Cost of this run" in report
+    assert (out / "fig6_fr5_scaling.png").stat().st_size > 1000
+    rebuild_from_committed(prof, ["14_fr5_scaling"], reports_dir=out.parent, log=lambda _: None)
+    assert (out / "fr5_scaling.md").read_text() == report
+
+
 def _check_pi0_vs_byovla(out, prof):
     from robustvla.reports import rebuild_from_committed
 
@@ -253,7 +269,8 @@ def _check_inference_speed(out, prof):
 
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
           "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
-          "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla, "13_fr5": _check_fr5}
+          "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla, "13_fr5": _check_fr5,
+          "14_fr5_scaling": _check_fr5_scaling}
 
 
 def test_every_notebook_has_its_output_check():

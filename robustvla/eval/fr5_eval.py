@@ -56,13 +56,14 @@ def fr5_row_trials(trials: int) -> dict[str, int]:
     return out
 
 
-def fr5_configs(profile, policies: list[str], trials: int | None = None, workers: int | None = None) -> list[SweepConfig]:
-    """The sweeps of the FR5 evaluation, one per distinct trial count (a sweep has one count)."""
+def fr5_configs(profile, policies: list[str], trials: int | None = None, workers: int | None = None, tasks: list[int] | None = None) -> list[SweepConfig]:
+    """The sweeps of the FR5 evaluation, one per distinct trial count (a sweep has one count), on
+    ``tasks`` (default the profile's ``fr5_tasks``)."""
     prof = get_profile(profile)
     by_count: dict[int, list[str]] = {}
     for row, n in fr5_row_trials(trials or prof.fr5_trials).items():
         by_count.setdefault(n, []).append(row)
-    base = {**profile_sweep_defaults(prof), "suite": "fr5", "tasks": list(prof.fr5_tasks), "policies": list(policies), "workers": workers or prof.workers, "record_episodes": 0}
+    base = {**profile_sweep_defaults(prof), "suite": "fr5", "tasks": list(tasks if tasks is not None else prof.fr5_tasks), "policies": list(policies), "workers": workers or prof.workers, "record_episodes": 0}
     return [SweepConfig.from_dict({**base, "perturbations": rows, "episodes": n}) for n, rows in by_count.items()]
 
 
