@@ -317,3 +317,24 @@ def test_byovla_segmentation_on_the_twin_finds_clutter_and_never_the_task_object
         assert regions["background/world"].kind == "background"
     finally:
         env.close()
+
+
+def test_the_scaling_statistics_pair_each_column_with_the_control_at_its_demo_count():
+    import pandas as pd
+
+    from robustvla.eval.fr5_scaling import scaling_markdown, scaling_statistics
+
+    rows = []
+    for n, wins in ((25, (1, 0, 0, 0)), (50, (1, 1, 0, 0))):  # pi0's perturbed successes per trial; RobustVLA wins every trial
+        for i, w in enumerate(wins):
+            for col, ok in (("pi0", w), ("RobustVLA", 1)):
+                rows.append({"demos": n, "column": col, "task": 0, "perturbation": "action/motor_calibration", "index": i, "success": bool(ok), "outcome": "success" if ok else "failure"})
+        for col in ("pi0", "RobustVLA"):
+            rows.append({"demos": n, "column": col, "task": 0, "perturbation": "clean", "index": 0, "success": True, "outcome": "success"})
+    rows.append({"demos": 25, "column": "RobustVLA", "task": 0, "perturbation": "clean", "index": 1, "success": False, "outcome": "error"})  # counts for no one
+    stats = scaling_statistics(pd.DataFrame(rows))
+    pert = stats[(stats.kind == "perturbed")].set_index(["demos", "column"])
+    assert pert.loc[(25, "pi0"), "rate"] == 0.25 and pert.loc[(50, "pi0"), "rate"] == 0.5 and pert.loc[(25, "RobustVLA"), "diff"] == pytest.approx(0.75)
+    assert pert.loc[(50, "RobustVLA"), "pairs"] == 4 and stats[(stats.kind == "clean") & (stats.demos == 25) & (stats.column == "RobustVLA")].trials.item() == 1
+    text = scaling_markdown(stats, {"task": 0, "profile": "smoke"})
+    assert "| 25 | pi0 | 25% [5, 70] (4) | 37.5% |" in text and "| 50 | RobustVLA | 100% [51, 100] (4) | 92.5% |" in text
