@@ -23,6 +23,8 @@ class ExpertPolicy:
     ``n_action_steps=1`` (each chunk is one action). ``reset()`` re-plans from the current sim
     state, so call it after the env's reset (as :func:`robustvla.eval.rollout` does)."""
 
+    needs_images = False  # privileged: it reads the simulator, never the frames (the harness renders nothing for it)
+
     def __init__(self, env, expert):
         self.env = getattr(env, "unwrapped", env)
         self.expert = expert
