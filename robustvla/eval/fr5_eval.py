@@ -87,16 +87,23 @@ def fr5_statistics(eps: pd.DataFrame, control: str = FR5_COLUMNS[0]) -> pd.DataF
             base = grp[grp.policy == control][key + ["success"]]
             for policy in dict.fromkeys(eps.policy):
                 mine = grp[grp.policy == policy]
-                k, n = int(mine.success.sum()), len(mine)
-                lo, hi = wilson_interval(k, n)
-                row = {"task": task, "modality": modality, "policy": policy, "successes": k, "trials": n, "rate": k / n if n else np.nan, "ci_low": lo, "ci_high": hi}
-                if policy != control and n:
-                    pairs = base.merge(mine[key + ["success"]], on=key, suffixes=("_a", "_b"))
-                    a, b = pairs.success_a.to_numpy(bool), pairs.success_b.to_numpy(bool)
-                    d = paired_proportion_difference(a, b)
-                    row.update(pairs=len(pairs), diff=d["diff"], diff_low=d["ci_low"], diff_high=d["ci_high"], mcnemar_p=mcnemar_exact(a, b)["p_value"])
-                rows.append(row)
+                rows.append({"task": task, "modality": modality, "policy": policy, **rate_against(mine, base, key, policy == control)})
     return pd.DataFrame(rows)
+
+
+def rate_against(mine: pd.DataFrame, base: pd.DataFrame, key: list[str], is_control: bool) -> dict:
+    """Successes, trials and the rate with its Wilson 95% interval of the trials ``mine``; unless
+    ``is_control``, also the paired difference from the control's trials ``base`` on ``key``
+    (Newcombe) and the exact McNemar p."""
+    k, n = int(mine.success.sum()), len(mine)
+    lo, hi = wilson_interval(k, n)
+    row = {"successes": k, "trials": n, "rate": k / n if n else np.nan, "ci_low": lo, "ci_high": hi}
+    if not is_control and n:
+        pairs = base.merge(mine[key + ["success"]], on=key, suffixes=("_a", "_b"))
+        a, b = pairs.success_a.to_numpy(bool), pairs.success_b.to_numpy(bool)
+        d = paired_proportion_difference(a, b)
+        row.update(pairs=len(pairs), diff=d["diff"], diff_low=d["ci_low"], diff_high=d["ci_high"], mcnemar_p=mcnemar_exact(a, b)["p_value"])
+    return row
 
 
 def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0]) -> str:

@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from robustvla.eval.fr5_eval import fr5_configs, fr5_rows
-from robustvla.eval.stats import mcnemar_exact, paired_proportion_difference, wilson_interval
+from robustvla.eval.fr5_eval import fr5_configs, fr5_rows, rate_against
 from robustvla.profiles import get_profile
 
 SCALING_COLUMNS = ("pi0", "RobustVLA")  # the first is the control
@@ -65,16 +64,7 @@ def scaling_statistics(eps: pd.DataFrame, control: str = SCALING_COLUMNS[0]) -> 
             grp = eps[(eps.demos == n) & (eps.kind == kind)]
             base = grp[grp.column == control][key + ["success"]]
             for col in dict.fromkeys(eps.column):
-                mine = grp[grp.column == col]
-                k, m = int(mine.success.sum()), len(mine)
-                lo, hi = wilson_interval(k, m)
-                row = {"demos": n, "kind": kind, "column": col, "successes": k, "trials": m, "rate": k / m if m else float("nan"), "ci_low": lo, "ci_high": hi}
-                if col != control and m:
-                    pairs = base.merge(mine[key + ["success"]], on=key, suffixes=("_a", "_b"))
-                    a, b = pairs.success_a.to_numpy(bool), pairs.success_b.to_numpy(bool)
-                    d = paired_proportion_difference(a, b)
-                    row.update(pairs=len(pairs), diff=d["diff"], diff_low=d["ci_low"], diff_high=d["ci_high"], mcnemar_p=mcnemar_exact(a, b)["p_value"])
-                rows.append(row)
+                rows.append({"demos": n, "kind": kind, "column": col, **rate_against(grp[grp.column == col], base, key, col == control)})
     return pd.DataFrame(rows)
 
 
