@@ -66,6 +66,7 @@ def mlflow_store(tmp_path, monkeypatch):
     import mlflow
 
     mlflow.set_tracking_uri(uri)
+    mlflow.set_experiment(experiment_id="0")  # the new store's Default: never an active experiment id left by another test's store
     return uri
 
 

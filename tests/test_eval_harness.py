@@ -155,7 +155,9 @@ def test_two_policies_meet_identical_perturbation_draws(spatial_env):
 
 @pytest.mark.slow
 def test_ray_executor_matches_process_executor(tmp_path):
-    cfg = {"policies": ["random"], "tasks": [0], "perturbations": ["action/gaussian"], "episodes": 2, "env": SMALL_ENV, "workers": 2, "record_episodes": 0}
+    """Ray's remote worker and the in-process executor write the same episodes (the spawned
+    process pool against in-process: test_one_pool_for_many_cells_matches_cell_by_cell)."""
+    cfg = {"policies": ["random"], "tasks": [0], "perturbations": ["action/gaussian"], "episodes": 2, "env": SMALL_ENV, "workers": 1, "record_episodes": 0}
     by = {}
     for executor in ("process", "ray"):
         df = run_sweep(SweepConfig.from_dict({**cfg, "executor": executor}), root=tmp_path / executor, progress=False)

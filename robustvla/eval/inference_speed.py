@@ -97,11 +97,13 @@ def _actions_per_query(spec: str) -> int:
 
 def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None, suite: str = "libero_spatial", task: int = 0, resolution: int = 128,
                             n_action_steps: int = 5, queries: int = 10, noise_floor_pairs: int = 5, episodes: int = 0, episode_steps: int = 100,
-                            estimates: dict[str, float | None] | None = None, sequential_probe: bool = True) -> dict:
+                            estimates: dict[str, float | None] | None = None, sequential_probe: bool = True, visuals: dict | None = None) -> dict:
     """The report (a dict, JSON-ready) for policies ``specs`` ({label: spec}) and BYOVLA around
     ``byovla_of`` (default the first). ``estimates``: seconds of the dropped parts (``vlm_seconds``
     once per episode, ``segmenter_seconds`` per query, ``inpaint_seconds`` per edited query).
-    ``sequential_probe``: also time BYOVLA with one forward pass per probe image."""
+    ``sequential_probe``: also time BYOVLA with one forward pass per probe image. ``visuals``: the
+    env's ``lite`` and ``fast_visuals`` (default full visuals). Pass the profile's: rendering is
+    outside every timed call, and BYOVLA's probe then sees the scene the sweeps evaluate it in."""
     import dataclasses
 
     from robustvla.baselines.byovla import BYOVLA
@@ -111,7 +113,8 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
     wrapped = byovla_of or next(iter(specs))
     if wrapped not in specs:
         raise ValueError(f"byovla_of {wrapped!r} is not a policy label; valid: {', '.join(specs)}")
-    env = envs.make(suite, task=task, resolution=resolution)
+    visuals = {k: bool(v) for k, v in (visuals or {}).items() if k in ("lite", "fast_visuals")}
+    env = envs.make(suite, task=task, resolution=resolution, **visuals)
     try:
         # render at every query of every policy: each n_action_steps steps, or every step when one
         # returns fewer actions per query (the OpenVLA-style head); policy seconds exclude rendering
@@ -131,7 +134,7 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
         floor = noise_floor(b, observations[0][0], pairs=noise_floor_pairs)
         report = {
             "settings": {"suite": suite, "task": task, "resolution": resolution, "n_action_steps": n_action_steps, "queries": queries,
-                         "noise_floor_pairs": noise_floor_pairs, "episodes": episodes, "episode_steps": episode_steps},
+                         "noise_floor_pairs": noise_floor_pairs, "episodes": episodes, "episode_steps": episode_steps, **visuals},
             "policies": dict(specs), "byovla_label": byovla_label, "byovla_sequential_label": sequential_label,
             "raw_query_seconds": res["seconds"],
             "query_seconds": {label: _quartiles(xs) for label, xs in res["seconds"].items()},
