@@ -28,7 +28,7 @@ from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
 from robustvla.profiles import Profile, get_profile
 from robustvla.robust.run_lookup import matching_runs, training_runs
-from robustvla.track.mlflow_runs import origin_run_id
+from robustvla.track.mlflow_runs import RESUMABLE_STATUSES as UNFINISHED, origin_run_id
 
 # Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
 EVAL_EPISODES_PER_MIN = 16.0  # Table 1's cpu sweep, 2 workers, 4 envs each in lockstep: 1,440 episodes written 04:14-05:44 UTC (2026-12-20)
@@ -48,7 +48,6 @@ UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for B
 # (reports/cpu/benchmarks.md): not counted here until a full build has been timed with them.
 DEMO_EPISODES_PER_MIN = 5.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
-UNFINISHED = ("RUNNING", "FAILED", "KILLED")
 
 
 @dataclass

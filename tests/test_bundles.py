@@ -187,3 +187,42 @@ def test_an_imported_run_answers_to_the_id_it_was_trained_under_and_keeps_it_whe
         get_local_run("0" * 32)
     with pytest.raises(FileNotFoundError, match="neither a checkpoint folder nor an MLflow run id"):
         resolve_checkpoint("mlflow:" + "0" * 32)
+
+
+def test_an_unfinished_run_exported_from_its_checkpoint_is_resumed_elsewhere_and_ends_as_the_uninterrupted_run(tmp_path, monkeypatch):
+    """A run killed after its step-2 checkpoint (a session's end) is exported unfinished and
+    imported into an empty store (a fresh machine): the trainer resumes it from step 2, its loss
+    curve is the uninterrupted run's, and exporting it finished replaces the unfinished bundle."""
+    data = tmp_path / "fake"
+    make_fake_dataset(data, episodes=2, length=16, resolution=64)
+    _use_store(tmp_path / "here.db", monkeypatch)
+    mlflow.search_experiments()
+    shutil.copy(tmp_path / "here.db", tmp_path / "elsewhere.db")
+    args = _args(data, steps=4, checkpoint_every=2)
+    full = train(args, progress=False, out_dir=tmp_path / "full")
+
+    def kill(step, metrics):
+        if step == 3:
+            raise KeyboardInterrupt("the session ends")
+
+    with pytest.raises(KeyboardInterrupt):
+        train(args, progress=False, force=True, callback=kill, out_dir=tmp_path / "killed")
+    (killed,) = [r for r in mlflow.search_runs(experiment_names=["robustvla/smoke/train"], output_format="list") if r.info.status != "FINISHED"]
+    with pytest.raises(BundleError, match="--unfinished"):
+        export_run(killed.info.run_id, tmp_path / "bundles")
+    folder = export_run(killed.info.run_id, tmp_path / "bundles", unfinished=True)
+    meta = read_bundle(folder)
+    assert meta["status"] == "UNFINISHED" and meta["step"] == 2 and meta["bundle_version"] == 2 and (folder / "training_state.pt").exists()
+    logged = gzip.open(folder / "metrics.csv.gz", "rt").read()
+    assert logged.count("train/loss,2,") == 1 and "train/loss,3," not in logged  # metrics up to the checkpoint it resumes from
+
+    _use_store(tmp_path / "elsewhere.db", monkeypatch)
+    (( _, here, imported),) = import_bundles(tmp_path / "bundles")
+    assert imported and get_local_run(here).info.status == "KILLED" and import_bundles(tmp_path / "bundles")[0][2] is False
+    resumed = train(args, progress=False, out_dir=tmp_path / "resumed")
+    assert resumed.run_id == here and resumed.resumed_from == 2 and not resumed.reused
+    assert resumed.losses == full.losses  # the uninterrupted run's curve, exactly
+    assert export_run(here, tmp_path / "bundles") == folder and "status" not in read_bundle(folder)  # the finished run replaces it
+    assert [p.name for p in (tmp_path / "bundles").iterdir()] == [folder.name]
+    state = folder / "pretrained_model" / "config.json"
+    assert state.exists() and not (folder / "training_state.pt").exists()

@@ -14,13 +14,15 @@ RUNS_ACTIONS = ("export", "import", "list")
 
 @dataclass
 class RunsCommand:
-    """Export finished training runs as bundles to commit (reports/<profile>/runs), import bundles
+    """Export finished training runs as bundles to commit (reports/<profile>/runs) (with --unfinished,
+    a run still training, from its last checkpoint), import bundles
     into the local MLflow store (the pipeline does this by itself), or list the bundles."""
 
     action: str  # export, import or list
     profile: str = DEFAULT_PROFILE  # whose training runs and bundles folder
     folder: Path | None = None  # the bundles folder (default reports/<profile>/runs)
     run: list[str] | None = None  # export: these MLflow run ids (default: every finished training run of the profile)
+    unfinished: bool = False  # export: also a --run that has not finished, from its last checkpoint, for another machine to resume (pause its training first)
     positional: ClassVar[tuple] = ("action",)
 
     def __post_init__(self):
@@ -34,7 +36,9 @@ def run_runs(cmd: RunsCommand) -> int:
 
     folder = cmd.folder or pipeline.committed_runs(cmd.profile)
     if cmd.action == "export":
-        for path in export_runs(cmd.profile, folder, cmd.run):
+        if cmd.unfinished and not cmd.run:
+            raise ValueError("--unfinished exports the runs named by --run (an unfinished run is exported only when asked for by id)")
+        for path in export_runs(cmd.profile, folder, cmd.run, unfinished=cmd.unfinished):
             print(f"{path} ({sum(f.stat().st_size for f in path.rglob('*') if f.is_file()) / 2**20:.1f} MiB)")
     elif cmd.action == "import":
         for path, run_id, imported in import_bundles(folder):
@@ -42,7 +46,8 @@ def run_runs(cmd: RunsCommand) -> int:
     else:
         for path in sorted(p for p in folder.iterdir() if (p / "run.json").exists()) if folder.is_dir() else []:
             meta = read_bundle(path)
-            print(f"{path.name}: {meta['experiment']}, from run {meta['run_id']}, {meta['params'].get('train.steps', '?')} steps")
+            done = f"unfinished at step {meta['step']:,} of " if meta.get("status") == "UNFINISHED" else ""
+            print(f"{path.name}: {meta['experiment']}, from run {meta['run_id']}, {done}{meta['params'].get('train.steps', '?')} steps")
     return 0
 
 

@@ -74,11 +74,10 @@ from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
 from robustvla.track.bundles import IMPORTED_TAG
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, flatten_params, params_hash, training_run_name
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, RESUMABLE_STATUSES, flatten_params, params_hash, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
-RESUMABLE_STATUSES = ("RUNNING", "FAILED", "KILLED")
 ARM_GAP_EVERY = 100
 
 

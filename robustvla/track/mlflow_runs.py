@@ -34,6 +34,7 @@ os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
 
 PARAMS_HASH_TAG = "robustvla.params_hash"
 IMPORTED_TAG = "robustvla.imported_from"  # the run id a bundle came from (robustvla.track.bundles)
+RESUMABLE_STATUSES = ("RUNNING", "FAILED", "KILLED")  # a training run that has not finished: the trainer resumes it
 KIND_TAG = "robustvla.kind"
 MAX_PARAM_LEN = 6000  # MLflow 3 param value limit
 DESCRIPTION_TAG = "mlflow.note.content"  # what mlflow ui shows as an experiment's description
