@@ -48,6 +48,19 @@ def pytest_configure(config):
         torch.set_num_threads(1)
 
 
+def train_killed_at(args, step: int, out_dir, **kw) -> None:
+    """Train ``args`` (``force``: a new run) until a simulated kill at ``step``: the run it leaves
+    unfinished is the one a resume finds."""
+    from robustvla.robust.trainer import train
+
+    def kill(at, metrics):
+        if at == step:
+            raise KeyboardInterrupt("simulated kill")
+
+    with pytest.raises(KeyboardInterrupt):
+        train(args, progress=False, force=True, callback=kill, out_dir=out_dir, **kw)
+
+
 @pytest.fixture(scope="session")
 def spatial_env():
     """libero_spatial task 0 at 64 px, both cameras, default visuals."""

@@ -16,6 +16,7 @@ from robustvla.policies.loading import policy_version, resolve_checkpoint
 from robustvla.robust.trainer import TrainArgs, train
 from robustvla.track.bundles import BundleError, export_run, import_bundle, import_bundles, read_bundle
 from robustvla.track.mlflow_runs import get_local_run
+from conftest import train_killed_at
 
 torch.set_num_threads(1)
 
@@ -200,13 +201,7 @@ def test_an_unfinished_run_exported_from_its_checkpoint_is_resumed_elsewhere_and
     shutil.copy(tmp_path / "here.db", tmp_path / "elsewhere.db")
     args = _args(data, steps=4, checkpoint_every=2)
     full = train(args, progress=False, out_dir=tmp_path / "full")
-
-    def kill(step, metrics):
-        if step == 3:
-            raise KeyboardInterrupt("the session ends")
-
-    with pytest.raises(KeyboardInterrupt):
-        train(args, progress=False, force=True, callback=kill, out_dir=tmp_path / "killed")
+    train_killed_at(args, 3, tmp_path / "killed")  # the session ends
     (killed,) = [r for r in mlflow.search_runs(experiment_names=["robustvla/smoke/train"], output_format="list") if r.info.status != "FINISHED"]
     with pytest.raises(BundleError, match="--unfinished"):
         export_run(killed.info.run_id, tmp_path / "bundles")

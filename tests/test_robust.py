@@ -21,6 +21,7 @@ from robustvla.robust.eps_space import compare_action_eps_spaces
 from robustvla.robust.history import metric_history
 from robustvla.robust.robust_methods import DEFAULT_ARMS
 from robustvla.robust.trainer import TrainArgs, train
+from conftest import train_killed_at
 
 torch.set_num_threads(1)
 TASKS = ["put the bowl on the plate", "open the top drawer of the cabinet", "put the bowl on the plate"]
@@ -317,13 +318,7 @@ def test_robustvla_kill_and_resume_reproduces_the_run(fake_path, store, tmp_path
     args = _args(fake_path, method="robustvla", steps=4, checkpoint_every=2)
     kw = {"ucb_min_pulls": 1}
     full = train(args, progress=False, method_kwargs=kw, out_dir=tmp_path / "full")
-
-    def crash(step, metrics):
-        if step == 3:
-            raise KeyboardInterrupt("simulated kill")
-
-    with pytest.raises(KeyboardInterrupt):
-        train(args, progress=False, force=True, method_kwargs=kw, callback=crash, out_dir=tmp_path / "crashed")
+    train_killed_at(args, 3, tmp_path / "crashed", method_kwargs=kw)
     resumed = train(args, progress=False, force=True, method_kwargs=kw, out_dir=tmp_path / "crashed")
     assert resumed.resumed_from == 2 and resumed.losses == full.losses
 

@@ -16,6 +16,7 @@ from robustvla.policies.fake_data import make_fake_dataset
 from robustvla.robust.data import InMemoryDemos, normalized_per_raw, random_shift
 from robustvla.robust.methods import METHODS, register_method
 from robustvla.robust.trainer import NonFiniteLossError, TrainArgs, TrainState, train
+from conftest import train_killed_at
 
 torch.set_num_threads(1)
 PROJECT = Path(__file__).resolve().parent.parent
@@ -107,13 +108,7 @@ def test_kill_and_resume_reproduces_the_uninterrupted_run(fake_path, store, tmp_
 
     args = _args(fake_path)
     full = train(args, progress=False, out_dir=tmp_path / "full")
-
-    def crash(step, metrics):
-        if step == 6:
-            raise KeyboardInterrupt("simulated kill")
-
-    with pytest.raises(KeyboardInterrupt):
-        train(args, progress=False, force=True, callback=crash, out_dir=tmp_path / "crashed")
+    train_killed_at(args, 6, tmp_path / "crashed")
     crashed = [r for r in mlflow.search_runs(search_all_experiments=True, output_format="list") if r.info.run_id != full.run_id]
     assert len(crashed) == 1 and crashed[0].info.status in ("FAILED", "KILLED")
     resumed = train(args, progress=False, force=True, out_dir=tmp_path / "crashed")
