@@ -48,6 +48,14 @@ UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for B
 # (reports/cpu/benchmarks.md): not counted here until a full build has been timed with them.
 DEMO_EPISODES_PER_MIN = 5.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
+# The token heads' costs as multiples of pi0's, measured side by side (benchmarks/backbone_costs.py,
+# reports/cpu/backbone_costs.md: small, 128 px, the cpu visuals, one thread, random-init weights,
+# 2026-12-23 on a 2-core AMD EPYC): a baseline training step, and a fixed-length evaluation episode
+# (OpenVLA-style queries and renders at every step). A robust fine-tune of OpenVLA-style (its exact
+# bin search) is not measured: it is priced at pi0's robust step. BYOVLA around OpenVLA-style
+# probes at each of its 5x queries: priced at the same episode ratio, likely an underestimate.
+BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 1.30, "openvla": 0.89}
+BACKBONE_EPISODE_COST = {"pi0": 1.0, "pi0_fast": 1.61, "openvla": 2.57}
 
 
 @dataclass
@@ -63,12 +71,13 @@ class Item:
     minutes: float = 0.0  # fixed cost (env building, rendering)
     byovla_episodes: int = 0  # of ``episodes``, those of a BYOVLA policy (its probe makes them about 6x dearer)
     episodes_per_min: float = EVAL_EPISODES_PER_MIN  # the rate of the other episodes (the full scene's is lower)
+    episode_cost: float = 1.0  # every episode's cost as a multiple of a pi0 episode's (BACKBONE_EPISODE_COST)
 
     @property
     def hours(self) -> float:
         plain = self.episodes - self.byovla_episodes
-        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60 + plain / self.episodes_per_min
-                + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN + self.minutes) / 60
+        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60
+                + self.episode_cost * (plain / self.episodes_per_min + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN) + self.minutes) / 60
 
 
 @dataclass
@@ -103,7 +112,7 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
     the LIBERO one, and a committed run on another machine's demonstrations of the same config
     counts, as the pipeline reuses it (``pipeline.REUSE_IMPORTED``)."""
     matching = matching_runs(args, runs, method_kwargs)
-    rate = TRAIN_STEPS_PER_S if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    rate = TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(args.policy, 1.0) if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
     done = [r for r in matching if r.info.status == "FINISHED"]
     if done:
@@ -133,10 +142,11 @@ def _episodes_done(cell, root: Path, archive: Path) -> int:
     return len(done | set(archived_episodes(cell, archive)))
 
 
-def _cells_item(what: str, cfg: SweepConfig) -> Item:
+def _cells_item(what: str, cfg: SweepConfig, backbone: str = "pi0") -> Item:
     """Stored episodes of a sweep's cells (in the results folder or the committed episode
     archive); a policy not trained yet (``None``, or :data:`UNTRAINED_BYOVLA`) has none.
-    BYOVLA's missing episodes are counted apart, at their rate."""
+    BYOVLA's missing episodes are counted apart, at their rate; every policy's episodes cost
+    :data:`BACKBONE_EPISODE_COST` of ``backbone``'s times pi0's."""
     per_policy = len(expand_perturbations(cfg.perturbations, cfg.levels)) * len(cfg.tasks) * cfg.episodes
     total = per_policy * len(cfg.policies)
     known = [p for p in cfg.policies if not _untrained(p)]
@@ -151,7 +161,8 @@ def _cells_item(what: str, cfg: SweepConfig) -> Item:
     byovla_total = per_policy * sum(1 for p in cfg.policies if p is not None and p.startswith(BYOVLA_PREFIX))
     full_scene = not (cfg.env.fast_visuals and cfg.env.lite)
     return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done),
-                byovla_episodes=byovla_total - byovla_done, episodes_per_min=FULL_SCENE_EPISODES_PER_MIN if full_scene else EVAL_EPISODES_PER_MIN)
+                byovla_episodes=byovla_total - byovla_done, episode_cost=BACKBONE_EPISODE_COST[backbone],
+                episodes_per_min=FULL_SCENE_EPISODES_PER_MIN if full_scene else EVAL_EPISODES_PER_MIN)
 
 
 def _sweep(build, policies: list[str | None]) -> SweepConfig:
@@ -169,7 +180,7 @@ def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: 
     if base:
         args = pipeline.finetune_args(prof, dataset, method, base, seed=seed, policy=backbone or prof.policy)
         return _train_item(f"{label} fine-tune", args, runs, method_kwargs)
-    rate = TRAIN_STEPS_PER_S if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    rate = TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(backbone or prof.policy, 1.0) if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
     return Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
 
 
@@ -267,14 +278,16 @@ def _noise_sweep_items(prof: Profile, dataset, base: str | None, runs: list) -> 
     items, specs = _backbone_controls(prof, dataset, base, runs, ("OpenVLA-style",))
     openvla = specs["OpenVLA-style"]
     return [control_item, *items, _cells_item("Fig. 3a cells of pi0 and the expert", _sweep(lambda p: noise_sweep_config(prof, p[0]), [control, "expert"])),
-            _cells_item("Fig. 3a cells of OpenVLA-style", _sweep(lambda p: noise_sweep_config(prof, p[0], include_expert=False, episodes=prof.backbone_episodes), [openvla]))]
+            _cells_item("Fig. 3a cells of OpenVLA-style", _sweep(lambda p: noise_sweep_config(prof, p[0], include_expert=False, episodes=prof.backbone_episodes), [openvla]), backbone="openvla")]
 
 
 def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
     """Fig. 3c: the backbones' baselines and controls, their 17-row cells, the pi0 / pi0-FAST level cells and the timing."""
     items, specs = _backbone_controls(prof, dataset, base, runs, tuple(BACKBONES))
-    items.append(_cells_item("the backbones' cells (clean + 17)", _sweep(lambda p: backbones_config(prof, p), list(specs.values()))))
-    items.append(_cells_item("pi0 and pi0-FAST noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0"], specs["pi0-FAST"]])))
+    for label, spec in specs.items():
+        items.append(_cells_item(f"{label}'s cells (clean + 17)", _sweep(lambda p: backbones_config(prof, p), [spec]), backbone=BACKBONES[label]))
+    items.append(_cells_item("pi0 noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0"]])))
+    items.append(_cells_item("pi0-FAST noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0-FAST"]]), backbone="pi0_fast"))
     items.append(Item("timing the backbones", "always run", minutes=5))
     return items
 
@@ -286,9 +299,9 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     item, robust = _finetune_item(prof, dataset, own, runs, "RobustVLA(OpenVLA-style)", "robustvla", prof.table1_seeds[0], backbone="openvla")
     items.append(item)
     control = specs["OpenVLA-style"]
-    items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust])))
+    items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust]), backbone="openvla"))
     items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
-                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [_byovla_around(control)])))
+                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [_byovla_around(control)]), backbone="openvla"))
     return items
 
 
@@ -399,6 +412,8 @@ def format_plan(plans: list[NotebookPlan], profile: str) -> str:
         f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
         f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min, "
         f"{BYOVLA_EPISODES_PER_MIN:g} BYOVLA episodes/min (its probe), {FULL_SCENE_EPISODES_PER_MIN:g} full-scene episodes/min; "
+        f"pi0-FAST and OpenVLA-style at {BACKBONE_TRAIN_STEP_COST['pi0_fast']:g}x and {BACKBONE_TRAIN_STEP_COST['openvla']:g}x a pi0 baseline step, "
+        f"{BACKBONE_EPISODE_COST['pi0_fast']:g}x and {BACKBONE_EPISODE_COST['openvla']:g}x a pi0 episode; "
         "a cell two notebooks share, such as Table 1's clean cell of pi0, is counted in each: the episode total is an upper bound)"
     )
     return "\n".join(lines)

@@ -182,3 +182,17 @@ def test_notebook_parameters_parse_as_literals_or_strings():
     from robustvla.notebooks import parse_parameters
 
     assert parse_parameters(["workers=None", "name=a=b", "tasks=0-3"]) == {"workers": None, "name": "a=b", "tasks": "0-3"}
+
+
+def test_the_plan_prices_token_head_episodes_and_steps_at_their_measured_cost(mlflow_store):
+    """An OpenVLA-style episode queries and renders at every step: the plan prices it (and a
+    pi0-FAST one, and their baseline steps) at the side-by-side ratio to pi0's
+    (benchmarks/backbone_costs.py), not at pi0's rate."""
+    from robustvla.reproduce_plan import BACKBONE_EPISODE_COST, BACKBONE_TRAIN_STEP_COST, TRAIN_STEPS_PER_S, Item, _train_item
+    from robustvla.robust.trainer import TrainArgs
+
+    pi0, vla = Item("cells", "missing", episodes=160, byovla_episodes=20), Item("cells", "missing", episodes=160, byovla_episodes=20, episode_cost=BACKBONE_EPISODE_COST["openvla"])
+    assert BACKBONE_EPISODE_COST["openvla"] > 1 and vla.hours == pytest.approx(BACKBONE_EPISODE_COST["openvla"] * pi0.hours)
+    for policy in ("pi0", "pi0_fast", "openvla"):
+        item, spec = _train_item("baseline", TrainArgs(dataset="/nowhere/demos", policy=policy, steps=600), [])
+        assert spec is None and item.found == "missing" and item.steps_per_s == pytest.approx(TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST[policy])
