@@ -31,7 +31,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-BACKBONES = {"pi0": "pi0", "pi0-FAST": "pi0_fast", "OpenVLA-style": "openvla"}
+from robustvla.eval.backbones import BACKBONES  # noqa: E402  label -> policy type, as the backbone notebooks name them
 
 
 def train_backbone(policy: str, data: Path, out: Path, steps: int, batch: int, warmup: int) -> tuple[str, float]:

@@ -105,6 +105,12 @@ def _steps_done(run) -> int:
     return max((m.step for m in hist), default=0)
 
 
+def _train_rate(method: str, policy: str) -> float:
+    """Training steps/s of ``method`` on ``policy``: a baseline step at its backbone's measured
+    cost (:data:`BACKBONE_TRAIN_STEP_COST`), every robust method at pi0's robust rate."""
+    return TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(policy, 1.0) if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+
+
 def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None) -> tuple[Item, str | None]:
     """The run whose training arguments are ``args`` and whose method has the hyperparameters
     ``method_kwargs`` resolves to (finished, else the newest unfinished), matched without the
@@ -112,7 +118,7 @@ def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None)
     the LIBERO one, and a committed run on another machine's demonstrations of the same config
     counts, as the pipeline reuses it (``pipeline.REUSE_IMPORTED``)."""
     matching = matching_runs(args, runs, method_kwargs)
-    rate = TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(args.policy, 1.0) if args.method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    rate = _train_rate(args.method, args.policy)
     what = f"train {label} ({args.method}, {args.steps:,} steps)"
     done = [r for r in matching if r.info.status == "FINISHED"]
     if done:
@@ -180,7 +186,7 @@ def _finetune_item(prof: Profile, dataset, base: str | None, runs: list, label: 
     if base:
         args = pipeline.finetune_args(prof, dataset, method, base, seed=seed, policy=backbone or prof.policy)
         return _train_item(f"{label} fine-tune", args, runs, method_kwargs)
-    rate = TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(backbone or prof.policy, 1.0) if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    rate = _train_rate(method, backbone or prof.policy)
     return Item(f"train {label} fine-tune ({method}, {prof.finetune_steps:,} steps)", "missing (after the baseline)", steps=prof.finetune_steps, steps_per_s=rate), None
 
 
