@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> dict:
                 ckpt, sps = train_backbone(BACKBONES[label], data, work / f"{label}-{r}", args.steps, args.batch, args.warmup)
                 train_sps[label].append(sps)
                 per_query[label] = actions_per_query(ckpt)
-                env.render_every = prof.n_action_steps if per_query[label] >= prof.n_action_steps else 1  # each query's frame, as sweep.policy_env sets it
+                env.render_every = harness.steps_per_query(str(ckpt), prof.n_action_steps)  # each query's frame, as the sweeps render
                 policy = harness.make_policy(ckpt, env)
                 episodes[label].append(time_episode(env, policy, args.episode_steps, prof.n_action_steps, seed=r))
                 print(f"round {r + 1}/{args.rounds} {label}: {sps:.2f} train steps/s, episode {episodes[label][-1]['wall']:.1f} s", flush=True)

@@ -288,3 +288,23 @@ def test_a_query_on_a_repeated_frame_is_an_error_not_an_episode():
         rollout(ToyCameraEnv(render_every=5), _OneActionPolicy(), seed=0, max_steps=10, n_action_steps=5)
     res = rollout(ToyCameraEnv(render_every=1), _OneActionPolicy(), seed=0, max_steps=10, n_action_steps=5)
     assert res.length == 10 and res.n_queries == 10
+
+
+@pytest.mark.parametrize("chunk_size, expected", [(1, 1), (10, 10), (50, 10)])
+def test_a_checkpoint_returning_fewer_actions_is_queried_and_rendered_at_each_of_them(tmp_path, chunk_size, expected):
+    """One rule for the sweeps' env settings, the inference timing and the backbone benchmark:
+    steps between queries are the checkpoint's actions per query, capped at n_action_steps; the
+    expert, random, lerobot and BYOVLA-wrapped policies query as the rule says for what they wrap."""
+    from robustvla.eval.sweep import policy_env
+
+    ckpt = tmp_path / "pretrained_model"
+    ckpt.mkdir()
+    (ckpt / "config.json").write_text(json.dumps({"chunk_size": chunk_size}))
+    (ckpt / "model.safetensors").write_bytes(b"")  # read by nobody: only the config is opened
+    assert harness.steps_per_query(str(ckpt), 10) == expected
+    assert harness.steps_per_query(harness.BYOVLA_PREFIX + str(ckpt), 10) == expected
+    for spec in ("expert", "random", "lerobot:some/hub-id"):
+        assert harness.steps_per_query(spec, 10) == 10
+    env = EnvSettings(n_action_steps=10)
+    assert policy_env(str(ckpt), env).n_action_steps == expected
+    assert policy_env("expert", env) == env

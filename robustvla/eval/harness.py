@@ -113,6 +113,21 @@ def policy_version(spec: str) -> str:
         raise PolicyLoadError(f"policy {spec!r} cannot be loaded: {err}; valid policies: expert, random, a checkpoint folder, mlflow:<run id>, models:/<name>/<version>, lerobot:<folder or hub id>") from None
 
 
+def steps_per_query(spec: str, n_action_steps: int) -> int:
+    """Env steps between two queries of policy ``spec`` run with ``n_action_steps``: fewer when its
+    checkpoint returns fewer actions per query (the OpenVLA-style head: one), so that every query
+    sees a freshly rendered frame. The expert, random and ``lerobot:`` policies return as many as
+    asked; BYOVLA queries as the policy it wraps. The one rule the sweeps' env settings
+    (:func:`robustvla.eval.sweep.policy_env`), the inference timing and the backbone benchmark
+    render by."""
+    inner = spec.removeprefix(BYOVLA_PREFIX)
+    if inner in ("expert", "random") or inner.startswith("lerobot:"):
+        return int(n_action_steps)
+    from robustvla.policies import actions_per_query  # heavy: torch and lerobot
+
+    return min(int(n_action_steps), actions_per_query(inner))
+
+
 def make_policy(spec: str, env, chunk_size: int = 10):
     """Build the policy for one episode (the expert is privileged: it reads ``env``'s simulator;
     so does BYOVLA's segmentation stand-in, ``byovla:<policy>``)."""

@@ -20,6 +20,7 @@ it is given, marked as an estimate.
 
 from __future__ import annotations
 
+import math
 import time
 
 import gymnasium as gym
@@ -85,16 +86,6 @@ def time_episodes(env, policies: dict, byovla_label: str, episodes: int, episode
             "ratio": {label: _quartiles([bq / q for bq, q in zip(out[byovla_label], xs, strict=True)]) for label, xs in out.items() if label != byovla_label}}
 
 
-def _actions_per_query(spec: str) -> int:
-    """Actions a learned policy returns per query (:func:`robustvla.policies.actions_per_query`); the
-    expert, random and lerobot policies as many as asked (10**9)."""
-    if spec in ("expert", "random") or spec.startswith("lerobot:"):
-        return 10**9
-    from robustvla.policies import actions_per_query  # heavy: torch and lerobot
-
-    return actions_per_query(spec)
-
-
 def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None, suite: str = "libero_spatial", task: int = 0, resolution: int = 128,
                             n_action_steps: int = 5, queries: int = 10, noise_floor_pairs: int = 5, episodes: int = 0, episode_steps: int = 100,
                             estimates: dict[str, float | None] | None = None, sequential_probe: bool = True, visuals: dict | None = None) -> dict:
@@ -116,9 +107,8 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
     visuals = {k: bool(v) for k, v in (visuals or {}).items() if k in ("lite", "fast_visuals")}
     env = envs.make(suite, task=task, resolution=resolution, **visuals)
     try:
-        # render at every query of every policy: each n_action_steps steps, or every step when one
-        # returns fewer actions per query (the OpenVLA-style head); policy seconds exclude rendering
-        env.render_every = n_action_steps if all(_actions_per_query(spec) >= n_action_steps for spec in specs.values()) else 1
+        # render at every query of every policy (harness.steps_per_query); policy seconds exclude rendering
+        env.render_every = math.gcd(*(harness.steps_per_query(spec, n_action_steps) for spec in specs.values()))
         policies = {label: harness.make_policy(spec, env) for label, spec in specs.items()}
         byovla_label = f"BYOVLA({wrapped})"
         policies[byovla_label] = harness.make_policy(harness.BYOVLA_PREFIX + specs[wrapped], env)  # the same loaded policy inside

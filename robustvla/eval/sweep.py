@@ -27,7 +27,7 @@ import pandas as pd
 import yaml
 
 from robustvla import perturbations as P
-from robustvla.eval.harness import BYOVLA_PREFIX, EXECUTORS, cell_dir, cell_from_params, episode_outcome, load_episodes, policy_version, results_dir, run_cells, summarize
+from robustvla.eval.harness import EXECUTORS, cell_dir, cell_from_params, episode_outcome, load_episodes, policy_version, results_dir, run_cells, steps_per_query, summarize
 from robustvla.eval.specs import Cell, EnvSettings, PerturbationSpec
 from robustvla.profiles import get_profile
 
@@ -185,13 +185,8 @@ def policy_env(policy: str, env: EnvSettings, lerobot_env: str = "dataset") -> E
         from robustvla.policies.lerobot_policy import lerobot_env_settings  # lerobot's config classes: a heavy import
 
         return lerobot_env_settings(policy, env, lerobot_env)
-    inner = policy.removeprefix(BYOVLA_PREFIX)
-    if inner in ("expert", "random") or inner.startswith("lerobot:"):
-        return env
-    from robustvla.policies import actions_per_query  # heavy: torch and lerobot
-
-    per_query = actions_per_query(inner)
-    return dataclasses.replace(env, n_action_steps=per_query) if per_query < env.n_action_steps else env
+    steps = steps_per_query(policy, env.n_action_steps)
+    return dataclasses.replace(env, n_action_steps=steps) if steps < env.n_action_steps else env
 
 
 def run_sweep(cfg: SweepConfig, root: Path | None = None, progress: bool = True) -> pd.DataFrame:

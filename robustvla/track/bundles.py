@@ -84,7 +84,8 @@ def _checkpoint_step(ckpt: Path) -> int:
     import torch  # heavy
 
     model_step = json.loads((ckpt / "pretrained_model" / "train_config.json").read_text())["step"]
-    state_step = torch.load(ckpt / TRAINING_STATE, weights_only=False, map_location="cpu")["step"]
+    # memory-mapped: the optimizer's tensors stay on disk, only the step is read
+    state_step = torch.load(ckpt / TRAINING_STATE, weights_only=False, map_location="cpu", mmap=True)["step"]
     if model_step != state_step:
         raise BundleError(f"the last checkpoint is being written (model at step {model_step}, training state at step {state_step}): "
                           f"pause the training (SIGSTOP) and export again")
