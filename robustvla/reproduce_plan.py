@@ -42,11 +42,11 @@ BYOVLA_EPISODES_PER_MIN = 2.6
 # episode on Table 1's cpu render check (120 episodes, 2026-12-20), about 3.6 episodes/min.
 FULL_SCENE_EPISODES_PER_MIN = 3.6
 UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for BYOVLA around a policy not trained yet
-# Scripted demos generated, rendered and written, in one process: 200 episodes (18,556 frames) in
-# 39 min on a 2-core Xeon @ 2.60 GHz (2026-12-22; expert 9.0 min, rendering 21.9 min, tests ran
-# beside it for part of it). Two processes, the default since, were 1.28x on 6 episodes
-# (reports/cpu/benchmarks.md): not counted here until a full build has been timed with them.
-DEMO_EPISODES_PER_MIN = 5.0
+# Scripted demos generated, rendered and written over the profile's 2 processes: 200 episodes
+# (18,564 frames) in 21.4 min of wall time on a 2-core AMD EPYC (2026-12-23, 04_table1's build: the
+# expert 5.6 min, rendering 10.5 min, writing the dataset the rest; a few tests ran beside it),
+# about 9.3 episodes/min. One process on a 2-core Xeon @ 2.60 GHz took 39 min (2026-12-22).
+DEMO_EPISODES_PER_MIN = 9.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
 # The token heads' costs as multiples of pi0's, measured side by side (benchmarks/backbone_costs.py,
 # reports/cpu/backbone_costs.md: small, 128 px, the cpu visuals, one thread, random-init weights,
