@@ -52,6 +52,9 @@ def test_cli_errors_are_clear(capsys):
     assert "04_table1 has no parameters ['methd']" in err and "'columns'" in err
     assert main(["reproduce", "--profile", "smoke", "-p", "method"]) == 2
     assert "not NAME=VALUE" in capsys.readouterr().err
+    for flag in ("--plan", "--from-committed"):  # neither honours a notebook parameter: refused, not silently ignored
+        assert main(["reproduce", "--profile", "smoke", flag, "-p", "backbones=[]"]) == 2
+        assert "-p backbones=[] applies to a notebook run only" in capsys.readouterr().err
     assert main(["eval", "--episodes", "many"]) == 2
     assert "`episodes`: Couldn't parse 'many' into an int" in capsys.readouterr().err
     assert main(["demos", "--resolution", "8"]) == 2

@@ -74,6 +74,11 @@ class ReproduceCommand:
     def __post_init__(self):
         if self.plan and self.from_committed:
             raise ValueError("--plan and --from-committed are two different runs: choose one")
+        if self.param and (self.plan or self.from_committed):
+            # the plan prices each notebook at its profile's defaults, and the rebuild redraws the
+            # committed reports as they were made: neither would honour a parameter
+            raise ValueError(f"-p {' '.join(self.param)} applies to a notebook run only: --plan prices the notebooks at the profile's defaults and "
+                             "--from-committed rebuilds the committed reports as they were made; drop -p, or run without --plan/--from-committed")
 
 
 @dataclass
