@@ -45,7 +45,8 @@ def test_the_figure_draws_one_mean_and_band_per_method():
 
 def test_dynamics_columns_are_table1s_fine_tunes_with_every_seed_of_the_seeded_methods():
     cols = dynamics_columns("smoke", ("RobustVLA", "w/o UCB"), seeds=[0, 1])
-    assert sorted((c.method, c.train_seed) for c in cols) == [("no_ucb", 0), ("robustvla", 0), ("robustvla", 1)]
+    assert [(c.method, c.train_seed) for c in cols] == [("robustvla", 0), ("robustvla", 1), ("no_ucb", 0)]  # the order asked: Fig. 12 draws the first's arms
+    assert [(c.method, c.train_seed) for c in dynamics_columns("smoke", ("w/o UCB", "RobustVLA"), seeds=[0, 1])] == [("no_ucb", 0), ("robustvla", 0), ("robustvla", 1)]
     assert [(c.method, c.train_seed) for c in dynamics_columns("smoke", ("w/o UCB",), seeds=[0, 1])] == [("no_ucb", 0)]
     with pytest.raises(ValueError, match="valid: .*RobustVLA"):
         dynamics_columns("smoke", ("BYOVLA",))  # a run-time wrapper: nothing trained to draw

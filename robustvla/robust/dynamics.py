@@ -31,7 +31,8 @@ def history_key(method: str, seed: int) -> str:
 def dynamics_columns(profile, labels=DEFAULT_COLUMNS, seeds: list[int] | None = None):
     """Table 1's columns named by ``labels`` (any trained column: pi0, DR, w/o in, w/o out,
     w/o UCB, RobustVLA), with one column per further training seed of the seeded methods
-    (:func:`robustvla.eval.table1.table1_columns`, ``seeds`` default the profile's)."""
+    (:func:`robustvla.eval.table1.table1_columns`, ``seeds`` default the profile's), in the order of
+    ``labels`` (a method's seeds together): Fig. 12 draws the arms of the first one."""
     from robustvla.eval.table1 import table1_columns  # heavy-ish: the eval stack
 
     prof = get_profile(profile)
@@ -41,8 +42,9 @@ def dynamics_columns(profile, labels=DEFAULT_COLUMNS, seeds: list[int] | None = 
     if unknown or not labels:
         raise ValueError(f"unknown trained Table 1 columns {unknown or list(labels)}; valid: {', '.join(sorted(trained))}")
     first = everything[0].train_seed  # the control at the first seed
-    methods = {c.method for c in everything if c.label in labels}
-    return [c for c in everything if c.label in labels or (c.method in methods and c.train_seed != first)]
+    rank = {c.method: list(labels).index(c.label) for c in everything if c.label in labels}
+    chosen = [c for c in everything if c.label in labels or (c.method in rank and c.train_seed != first)]
+    return sorted(chosen, key=lambda c: rank[c.method])  # stable: seeds stay in order
 
 
 def dynamics_histories(profile, labels=DEFAULT_COLUMNS, seeds: list[int] | None = None, progress: bool = True) -> dict[str, pd.DataFrame]:
