@@ -110,7 +110,7 @@ def arm_gap_axes(ax, histories: dict[str, pd.DataFrame]) -> None:
             if len(gaps) > 1:
                 ax.fill_between(mean.index, lo.values, hi.values, color=color, alpha=0.15, lw=0)
         ax.axhline(0, color="0.5", lw=0.8)
-        ax.set_title(f"loss gap of every arm ({method}{f', mean of {len(gaps)} seeds' if len(gaps) > 1 else ''}, no PGD)")
+        ax.set_title(f"arm loss gaps ({method}{f', mean of {len(gaps)} seeds' if len(gaps) > 1 else ''}, no PGD)")
         ax.legend(fontsize=6, loc="upper right", ncol=2)
         break
     else:
