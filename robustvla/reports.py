@@ -96,6 +96,7 @@ def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: 
     out_dir = Path(out_dir)
     for key, h in histories.items():
         h.to_csv(out_dir / f"training_dynamics_{key}.csv")
+    made = {**made, "order": list(histories)}  # the figure draws the first method's arms: the rebuild keeps the order
     (out_dir / DYNAMICS_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
     last = max((int(h.index.max()) for h in histories.values() if len(h)), default=1)
     fig = out_dir / "fig12_training_dynamics.png"
@@ -120,8 +121,11 @@ def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
     files = sorted(out_dir.glob("training_dynamics_*.csv"))
     if not files or not (out_dir / DYNAMICS_RUN).exists():
         return []
+    made = json.loads((out_dir / DYNAMICS_RUN).read_text())
     histories = {f.stem.removeprefix("training_dynamics_"): pd.read_csv(f, index_col=0) for f in files}
-    return write_training_dynamics_report(histories, out_dir, prof, json.loads((out_dir / DYNAMICS_RUN).read_text()))
+    order = [k for k in made.get("order", []) if k in histories]  # as made (a report from before the order was kept: sorted)
+    histories = {k: histories[k] for k in [*order, *(k for k in histories if k not in order)]}
+    return write_training_dynamics_report(histories, out_dir, prof, made)
 
 
 def _rebuild_table1(out_dir: Path, prof: Profile) -> list[Path]:

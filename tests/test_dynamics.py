@@ -53,12 +53,14 @@ def test_dynamics_columns_are_table1s_fine_tunes_with_every_seed_of_the_seeded_m
 
 
 def test_the_report_is_rebuilt_from_its_committed_data(tmp_path):
-    histories = {"robustvla_seed0": _history(0), "robustvla_seed1": _history(1)}
+    histories = {"robustvla_seed0": _history(0), "robustvla_seed1": _history(1), "no_ucb_seed0": _history(2, gaps=False)}  # not in file-name order
     made = {"command": "robustvla reproduce --profile smoke --notebooks 03_training_dynamics", "machine": "test machine",
-            "runs": {"robustvla_seed0": "run0", "robustvla_seed1": "run1"}}
+            "runs": {"robustvla_seed0": "run0", "robustvla_seed1": "run1", "no_ucb_seed0": "run2"}}
     md, fig = write_training_dynamics_report(histories, tmp_path, "smoke", made)
     first = md.read_text()
     assert "| robustvla_seed1 | run1 | 2,000 |" in first and fig.stat().st_size > 1000
+    assert first.index("| robustvla_seed0 | run0") < first.index("| no_ucb_seed0 | run2")
+    made["order"] = list(histories)
     summary = dynamics_summary(histories)
     assert summary.loc["robustvla_seed0", "share_shift"] == pytest.approx(0.75) and summary.loc["robustvla_seed0", "in_change"] == pytest.approx(0.0)
     md.unlink()
