@@ -104,8 +104,9 @@ def test_documented_spellings_still_parse():
     assert (tr.batch_size, tr.checkpoint_every, tr.progress, tr.resume, tr.force, tr.init_from) == (8, 3, False, False, True, "mlflow:x")
     assert parse_command("demos", ["--full-visuals", "--tasks", "[0, 3]"]).demo_config().fast_visuals is False
     assert parse_command("demos", ["--tasks", "[0, 3]"]).tasks == (0, 3)
-    rep = parse_command("reproduce", ["--notebooks", "04_table1", "-p", "method=dr", "-p", "episodes=5", "--plan"])
-    assert (rep.notebooks, rep.param, rep.plan) == (["04_table1"], ["method=dr", "episodes=5"], True)
+    rep = parse_command("reproduce", ["--notebooks", "04_table1", "-p", "method=dr", "-p", "episodes=5"])
+    assert (rep.notebooks, rep.param, rep.plan) == (["04_table1"], ["method=dr", "episodes=5"], False)
+    assert parse_command("reproduce", ["--notebooks", "04_table1", "--plan"]).plan is True
     assert str(parse_command("sweep", ["grid.yaml", "--profile", "smoke"]).config) == "grid.yaml"
 
 
