@@ -6,9 +6,9 @@ Committed data, per notebook:
 - ``02_noise_sweep``: ``fig3a_noise_sweep.csv`` (one row per cell), ``fig3a_noise_sweep_episodes.csv``
   (one row per episode) and ``fig3a_noise_sweep_run.json`` -> ``noise_sweep.md`` and
   ``fig3a_noise_sweep.png``;
-- ``03_training_dynamics``: ``training_dynamics_<method>_seed<seed>.csv`` (metrics by step of
-  Table 1's fine-tunes) and ``training_dynamics_run.json`` -> ``training_dynamics.md`` and
-  ``fig12_training_dynamics.png``;
+- ``03_training_dynamics``: the metrics by step of Table 1's fine-tunes, from their bundles under
+  ``runs/`` (or ``training_dynamics_<method>_seed<seed>.csv`` for a run with no bundle there) and
+  ``training_dynamics_run.json`` -> ``training_dynamics.md`` and ``fig12_training_dynamics.png``;
 - ``04_table1``: ``table1_episodes.csv`` (one row per episode of every column),
   ``table1_training.csv``, ``table1_budget.csv`` and ``table1_run.json``
   (:class:`robustvla.eval.table1.Table1Run`) -> ``table1.md`` and ``table1.png``; and the render
@@ -43,6 +43,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from robustvla.eval.mixed import MIXED_COLUMNS, PAPER_GAIN, mixed_markdown, mixed_statistics
@@ -87,16 +88,26 @@ DYNAMICS_RUN = "training_dynamics_run.json"
 
 def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
     """Fig. 12 (``fig12_training_dynamics.png``, smoothed over 1/50 of the longest run) and
-    ``training_dynamics.md`` from each run's metrics by step, which are saved beside them as
-    ``training_dynamics_<method>_seed<seed>.csv`` with ``made`` (command, machine, runs) in
-    ``training_dynamics_run.json``."""
+    ``training_dynamics.md`` from each run's metrics by step, with ``made`` (command, machine,
+    runs) in ``training_dynamics_run.json``.
+
+    The metrics a rebuild reads are saved beside them as ``training_dynamics_<method>_seed<seed>.csv``,
+    except where ``out_dir/runs`` holds the run's bundle with the same metrics
+    (:func:`~robustvla.robust.history.bundle_history`): then the page rests on the bundle and no
+    copy is written (a stale one is removed). Each history's column order is kept in the json."""
     from robustvla.robust.dynamics import dynamics_markdown, dynamics_summary
 
     prof = get_profile(profile)
     out_dir = Path(out_dir)
+    sources = {}
     for key, h in histories.items():
-        h.to_csv(out_dir / f"training_dynamics_{key}.csv")
-    made = {**made, "order": list(histories)}  # the figure draws the first method's arms: the rebuild keeps the order
+        csv, bundle = out_dir / f"training_dynamics_{key}.csv", _bundle_with(out_dir, h)
+        if bundle is None:
+            h.to_csv(csv)
+        else:
+            csv.unlink(missing_ok=True)
+        sources[key] = {"columns": list(h.columns), "bundle": None if bundle is None else bundle.relative_to(out_dir).as_posix()}
+    made = {**made, "order": list(histories), "histories": sources}  # the figure draws the first method's arms: the rebuild keeps the order
     (out_dir / DYNAMICS_RUN).write_text(json.dumps(made, indent=1, sort_keys=True) + "\n")
     last = max((int(h.index.max()) for h in histories.values() if len(h)), default=1)
     fig = out_dir / "fig12_training_dynamics.png"
@@ -105,6 +116,22 @@ def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: 
     md.write_text(dynamics_markdown(dynamics_summary(histories), prof.name, made.get("command", "?"), made.get("machine", "?"), made.get("runs")))
     _append_cost(md, made)
     return [md, fig]
+
+
+def _bundle_with(out_dir: Path, history: pd.DataFrame) -> Path | None:
+    """The bundle under ``out_dir/runs`` of the run ``history`` came from (``attrs["run"]``), if
+    its metrics are ``history``'s (to the last digits a CSV round trip keeps)."""
+    from robustvla.robust.history import bundle_history
+    from robustvla.track.bundles import find_bundle
+
+    run = history.attrs.get("run")
+    bundle = find_bundle(out_dir / "runs", run) if run else None
+    if bundle is None:
+        return None
+    b = bundle_history(bundle)
+    same = sorted(b.columns) == sorted(history.columns) and b.index.equals(history.index) and np.allclose(
+        b[history.columns].to_numpy(float), history.to_numpy(float), rtol=1e-9, atol=0, equal_nan=True)
+    return bundle if same else None
 
 
 def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
@@ -118,13 +145,28 @@ def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
 
 
 def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
-    files = sorted(out_dir.glob("training_dynamics_*.csv"))
-    if not files or not (out_dir / DYNAMICS_RUN).exists():
+    from robustvla.robust.history import bundle_history
+
+    if not (out_dir / DYNAMICS_RUN).exists():
         return []
     made = json.loads((out_dir / DYNAMICS_RUN).read_text())
-    histories = {f.stem.removeprefix("training_dynamics_"): pd.read_csv(f, index_col=0) for f in files}
-    order = [k for k in made.get("order", []) if k in histories]  # as made (a report from before the order was kept: sorted)
-    histories = {k: histories[k] for k in [*order, *(k for k in histories if k not in order)]}
+    csvs = {f.stem.removeprefix("training_dynamics_"): f for f in sorted(out_dir.glob("training_dynamics_*.csv"))}
+    sources = made.get("histories", {})
+    order = [k for k in made.get("order", []) if k in csvs or k in sources]  # as made (a report from before the order was kept: sorted)
+    histories = {}
+    for key in [*order, *(k for k in csvs if k not in order)]:
+        src = sources.get(key, {})
+        if key in csvs:
+            h = pd.read_csv(csvs[key], index_col=0)
+        elif src.get("bundle") and (out_dir / src["bundle"]).is_dir():
+            h = bundle_history(out_dir / src["bundle"])[src["columns"]]
+        else:
+            raise FileNotFoundError(f"{out_dir}: the metrics of {key} are neither in training_dynamics_{key}.csv nor in its bundle {src.get('bundle')!r}")
+        h.attrs["run"] = made.get("runs", {}).get(key)
+        histories[key] = h
+    if not histories:
+        return []
+    made = {k: v for k, v in made.items() if k not in ("order", "histories")}
     return write_training_dynamics_report(histories, out_dir, prof, made)
 
 

@@ -61,8 +61,48 @@ def test_the_report_is_rebuilt_from_its_committed_data(tmp_path):
     assert "| robustvla_seed1 | run1 | 2,000 |" in first and fig.stat().st_size > 1000
     assert first.index("| robustvla_seed0 | run0") < first.index("| no_ucb_seed0 | run2")
     made["order"] = list(histories)
+    made["histories"] = {k: {"columns": list(h.columns), "bundle": None} for k, h in histories.items()}  # no bundles here: the CSVs carry the metrics
     summary = dynamics_summary(histories)
     assert summary.loc["robustvla_seed0", "share_shift"] == pytest.approx(0.75) and summary.loc["robustvla_seed0", "in_change"] == pytest.approx(0.0)
     md.unlink()
     rebuilt = REBUILDERS["03_training_dynamics"](tmp_path, get_profile("smoke"))
     assert rebuilt and md.read_text() == first and json.loads((tmp_path / "training_dynamics_run.json").read_text()) == made
+
+
+def _bundle(root, name: str, run_id: str, history: pd.DataFrame) -> None:
+    """A run bundle as ``robustvla runs export`` writes it, as far as its metrics go."""
+    import csv
+    import gzip
+
+    folder = root / "runs" / name
+    folder.mkdir(parents=True)
+    (folder / "run.json").write_text(json.dumps({"run_id": run_id}))
+    with gzip.open(folder / "metrics.csv.gz", "wt", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(["key", "step", "value", "timestamp"])
+        for col in sorted(history.columns):  # the bundle's order, not the history's
+            key = col if col.startswith("arm_gap/") else f"train/{col}"
+            out.writerows([key, step, repr(float(v)), 0] for step, v in history[col].dropna().items())
+
+
+def test_a_run_whose_bundle_is_committed_beside_the_page_is_not_copied_and_the_page_rebuilds_from_the_bundle(tmp_path):
+    histories = {"robustvla_seed0": _history(0), "no_ucb_seed0": _history(2, gaps=False)}
+    for key, h in histories.items():
+        h.attrs["run"] = f"run-{key}"
+    _bundle(tmp_path, "pi0-robustvla-seed0", "run-robustvla_seed0", histories["robustvla_seed0"])
+    wrong = histories["no_ucb_seed0"].copy()
+    wrong["clean"] += 1e-3  # another run's metrics under the same id: not the page's, so the CSV stays
+    _bundle(tmp_path, "pi0-no_ucb-seed0", "run-no_ucb_seed0", wrong)
+    (tmp_path / "training_dynamics_robustvla_seed0.csv").write_text("stale")
+    made = {"command": "c", "machine": "m", "runs": {k: h.attrs["run"] for k, h in histories.items()}}
+    md, _ = write_training_dynamics_report(histories, tmp_path, "smoke", made)
+    first = md.read_text()
+    assert sorted(p.name for p in tmp_path.glob("training_dynamics_*.csv")) == ["training_dynamics_no_ucb_seed0.csv"]
+    sources = json.loads((tmp_path / "training_dynamics_run.json").read_text())["histories"]
+    assert sources["robustvla_seed0"] == {"columns": list(histories["robustvla_seed0"].columns), "bundle": "runs/pi0-robustvla-seed0"}
+    assert sources["no_ucb_seed0"]["bundle"] is None
+    md.unlink()
+    assert REBUILDERS["03_training_dynamics"](tmp_path, get_profile("smoke")) and md.read_text() == first
+    (tmp_path / "training_dynamics_no_ucb_seed0.csv").unlink()
+    with pytest.raises(FileNotFoundError, match="no_ucb_seed0"):  # a page whose metrics are gone says which
+        REBUILDERS["03_training_dynamics"](tmp_path, get_profile("smoke"))

@@ -8,7 +8,7 @@ the RobustVLA fine-tune. Here they are Table 1's own runs: the shared baseline f
 missing). So the figure costs no training of its own, and where Table 1 has two seeds (pi0 and
 RobustVLA, ``Profile.table1_seeds``) the figure has both.
 
-A history's key is ``<method>_seed<seed>`` (``training_dynamics_<key>.csv`` under the reports);
+A history's key is ``<method>_seed<seed>`` (``training_dynamics_<key>.csv`` under the reports, where the run has no bundle there);
 :func:`robustvla.plots.training.method_of` reads the method back, so the plot can draw one mean and range per method.
 """
 

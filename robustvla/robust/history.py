@@ -27,10 +27,24 @@ def metric_history(run_id: str, prefixes: tuple[str, ...] = (TRAIN_PREFIX, ARM_G
     run = get_local_run(run_id)  # a bundle's origin id names its imported run
     run_id = run.info.run_id
     keys = [k for k in run.data.metrics if k.startswith(prefixes)]
-    frames = []
-    for k in keys:
-        name = k.removeprefix(TRAIN_PREFIX)
-        frames.append(pd.Series({m.step: m.value for m in client.get_metric_history(run_id, k)}, name=name))
+    return _wide({k: {m.step: m.value for m in client.get_metric_history(run_id, k)} for k in keys})
+
+
+def bundle_history(folder, prefixes: tuple[str, ...] = (TRAIN_PREFIX, ARM_GAP_PREFIX)) -> pd.DataFrame:
+    """:func:`metric_history` of a committed run bundle (``reports/<profile>/runs/<name>``), read
+    from its ``metrics.csv.gz`` instead of MLflow: the same table, so a report can be rebuilt from
+    the bundle it rests on."""
+    from robustvla.track.bundles import bundle_metric_rows
+
+    by_key: dict[str, dict[int, float]] = {}
+    for r in bundle_metric_rows(folder):
+        if r["key"].startswith(prefixes):
+            by_key.setdefault(r["key"], {})[int(r["step"])] = float(r["value"])
+    return _wide(by_key)
+
+
+def _wide(by_key: dict[str, dict[int, float]]) -> pd.DataFrame:
+    frames = [pd.Series(values, name=k.removeprefix(TRAIN_PREFIX)) for k, values in by_key.items()]
     return pd.concat(frames, axis=1).sort_index() if frames else pd.DataFrame()
 
 

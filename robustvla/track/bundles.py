@@ -206,6 +206,27 @@ def read_bundle(folder: str | Path) -> dict:
     return meta
 
 
+def bundle_metric_rows(folder: str | Path) -> list[dict[str, str]]:
+    """Every metric value a bundle logged, as its ``metrics.csv.gz`` rows (key, step, value,
+    timestamp, as text); none where the bundle holds no metrics file."""
+    found = [Path(folder) / n for n in (METRICS_FILE, LEGACY_METRICS_FILE) if (Path(folder) / n).exists()]
+    if not found:
+        return []
+    with (gzip.open(found[0], "rt", newline="") if found[0].name.endswith(".gz") else open(found[0], newline="")) as f:
+        return list(csv.DictReader(f))
+
+
+def find_bundle(root: str | Path, run_id: str) -> Path | None:
+    """The bundle under ``root`` exported from MLflow run ``run_id`` (its origin id), or None."""
+    for meta in sorted(Path(root).glob("*/run.json")) if Path(root).is_dir() else []:
+        try:
+            if json.loads(meta.read_text()).get("run_id") == run_id:
+                return meta.parent
+        except (OSError, json.JSONDecodeError):
+            continue
+    return None
+
+
 def import_bundle(folder: str | Path) -> tuple[str, bool]:
     """(run id, imported): the local FINISHED run of the bundle, created when none with its params
     hash exists (then ``imported`` is True). An unfinished bundle becomes a KILLED run holding its
@@ -228,11 +249,7 @@ def import_bundle(folder: str | Path) -> tuple[str, bool]:
         params = [Param(k, v) for k, v in meta["params"].items()]
         for i in range(0, len(params), 100):
             client.log_batch(rid, params=params[i : i + 100])
-        metrics = []
-        found = [folder / n for n in (METRICS_FILE, LEGACY_METRICS_FILE) if (folder / n).exists()]
-        if found:
-            with (gzip.open(found[0], "rt", newline="") if found[0].name.endswith(".gz") else open(found[0], newline="")) as f:
-                metrics = [Metric(r["key"], float(r["value"]), int(r["timestamp"]), int(r["step"])) for r in csv.DictReader(f)]
+        metrics = [Metric(r["key"], float(r["value"]), int(r["timestamp"]), int(r["step"])) for r in bundle_metric_rows(folder)]
         for i in range(0, len(metrics), 900):
             client.log_batch(rid, metrics=metrics[i : i + 900])
         client.log_artifacts(rid, str(folder / "pretrained_model"), CHECKPOINT_ARTIFACT)
