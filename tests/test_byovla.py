@@ -193,6 +193,60 @@ def test_with_identical_noise_two_clean_probes_agree_exactly(small_pi0, spatial_
     assert np.allclose(byovla.sampler(obs, own.expand(3, -1, -1).contiguous())[1], single, atol=1e-4)
 
 
+@pytest.fixture(scope="module")
+def tiny_openvla(tmp_path_factory):
+    """A ``tiny`` OpenVLA-style policy (random weights, greedy decoding) saved as a checkpoint."""
+    from robustvla.policies import PolicyRunner
+    from robustvla.policies.fake_data import make_fake_dataset
+    from robustvla.robust.data import InMemoryDemos
+    from robustvla.robust.trainer import TrainArgs, build_policy
+
+    folder = tmp_path_factory.mktemp("openvla")
+    demos = InMemoryDemos(make_fake_dataset(folder / "fake", episodes=2, length=12, resolution=RES), chunk_size=1, resolution=RES)
+    torch.manual_seed(0)
+    policy, pre, post = build_policy(TrainArgs(dataset="-", policy="openvla", size="tiny"), demos)
+    for part in (policy, pre, post):
+        part.save_pretrained(folder / "pretrained_model")
+    return PolicyRunner(policy, pre, post), folder / "pretrained_model"
+
+
+def test_a_greedy_policy_is_probed_once_per_image_with_the_deltas_of_its_n_samples(tiny_openvla, small_pi0, spatial_env, monkeypatch):
+    """Greedy decoding ignores the noise: the probe computes one row per image (not N), repeated
+    N times, as the N rows would have been; a flow policy is still sampled N times."""
+    runner, _ = tiny_openvla
+    obs, _ = spatial_env.reset(seed=0, options={"init_state": 0})
+    byovla = BYOVLA(runner, spatial_env, seed=0)
+    assert byovla.sampler.greedy and not BYOVLA(small_pi0[0], spatial_env, seed=0).sampler.greedy
+    rows, predict = [], runner.policy.predict_action_chunk
+
+    def counted(batch, **kwargs):
+        rows.append(next(v for v in batch.values() if isinstance(v, torch.Tensor)).shape[0])
+        return predict(batch, **kwargs)
+
+    monkeypatch.setattr(runner.policy, "predict_action_chunk", counted)
+    image = obs["pixels"]["image"]
+    images = [image, np.ascontiguousarray(image[::-1])]
+    noise = byovla.draw_noise()
+    once = byovla.sample_images(obs, images, noise)
+    byovla.sampler.greedy = False  # N rows per image, as a flow policy is sampled
+    n_times = byovla.sample_images(obs, images, noise)
+    n = byovla.config.n_samples
+    assert rows == [len(images), n * len(images)]
+    for a, b in zip(once, n_times, strict=True):
+        assert a.shape == b.shape == (n, 1, 7) and np.array_equal(a, np.repeat(a[:1], n, axis=0))
+        assert np.allclose(a, b, atol=1e-6)
+    assert action_delta(*once, byovla.config.weights) == pytest.approx(action_delta(*n_times, byovla.config.weights), abs=1e-6)
+
+
+def test_byovlas_key_carries_the_greedy_probe_and_around_pi0_stays_as_table1_computed_it(tiny_openvla, small_pi0):
+    import cv2
+
+    for (_, ckpt), tag in ((tiny_openvla, "-greedy1"), (small_pi0, "")):
+        inner = harness.policy_version(str(ckpt))
+        assert harness.policy_version(f"byovla:{ckpt}") == f"byovla-2{tag}-opencv{cv2.__version__}+{inner}"  # pi0's: the key of Table 1's BYOVLA cells
+    assert harness.policy_version("byovla:expert") == f"byovla-2-opencv{cv2.__version__}+{harness.policy_version('expert')}"
+
+
 def test_byovla_around_a_small_pi0_runs_through_the_harness_and_records_its_edits(small_pi0, tmp_path):
     from robustvla.track.rerun_rec import verify_rrd
 

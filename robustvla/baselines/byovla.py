@@ -64,6 +64,10 @@ from robustvla.eval.rollout import _reset_policy
 #: the implementation's version (part of the policy version, so of every cell key); 2: the
 #: batched probe (its rows round differently from one pass per image, about 5e-7)
 BYOVLA_VERSION = 2
+#: around a greedy policy (pi0-FAST, OpenVLA-style, which ignore the noise) the probe computes its
+#: one sample once instead of N times (the same Delta; rows of a smaller batch, rounded apart):
+#: the tag its cells' key carries (a flow policy's key is unchanged)
+GREEDY_PROBE_TAG = "-greedy1"
 PREFIX = "byovla:"
 
 
@@ -112,9 +116,10 @@ def inner_spec(spec: str) -> str:
     return inner
 
 
-def version(inner_version: str) -> str:
-    """The policy version of BYOVLA around a policy of version ``inner_version``."""
-    return f"byovla-{BYOVLA_VERSION}-opencv{cv2.__version__}+{inner_version}"
+def version(inner_version: str, greedy: bool = False) -> str:
+    """The policy version of BYOVLA around a policy of version ``inner_version``; ``greedy``: one
+    that decodes greedily (:data:`GREEDY_PROBE_TAG`)."""
+    return f"byovla-{BYOVLA_VERSION}{GREEDY_PROBE_TAG if greedy else ''}-opencv{cv2.__version__}+{inner_version}"
 
 
 def action_delta(clean: np.ndarray, perturbed: np.ndarray, weights) -> float:
@@ -146,14 +151,19 @@ def _stack_rows(rows: list[dict], n: int) -> dict:
 class RunnerSampler:
     """``N`` chunks of a :class:`~robustvla.policies.PolicyRunner` on one observation, from
     ``N`` given noise draws, in one forward pass of batch ``N`` (env action units); several
-    observations in one pass (:meth:`many`)."""
+    observations in one pass (:meth:`many`). A greedy policy (``greedy``: pi0-FAST,
+    OpenVLA-style) ignores the noise, so its ``N`` samples are one sample ``N`` times: it is
+    computed once per observation and repeated."""
 
     batched = True
 
     def __init__(self, runner):
+        from robustvla.policies.autoregressive import is_token_policy
+
         self.runner = runner
         cfg = runner.policy.config
         self.noise_shape = (cfg.chunk_size, cfg.max_action_dim)
+        self.greedy = is_token_policy(runner.policy)
 
     def __call__(self, obs: dict, noise: torch.Tensor) -> np.ndarray:
         return self.many([obs], noise)[0]
@@ -163,12 +173,13 @@ class RunnerSampler:
         """The ``N`` chunks of each observation, the same ``N`` noise draws for each, all in one
         forward pass of batch ``N * len(observations)``."""
         r, n = self.runner, noise.shape[0]
-        batch = _stack_rows([r.preprocessor(r.observation_to_batch(o)) for o in observations], n)
+        rows = 1 if self.greedy else n  # a greedy policy's N samples are one
+        batch = _stack_rows([r.preprocessor(r.observation_to_batch(o)) for o in observations], rows)
         kwargs = {"num_steps": r.num_inference_steps} if getattr(r, "num_inference_steps", None) else {}
-        noise = noise.repeat(len(observations), *([1] * (noise.dim() - 1)))
+        noise = noise[:rows].repeat(len(observations), *([1] * (noise.dim() - 1)))
         actions = r.policy.predict_action_chunk(batch, noise=noise.to(next(r.policy.parameters()).device), **kwargs)
         out = r.postprocessor(actions).cpu().numpy().astype(np.float32)
-        return [out[i * n:(i + 1) * n] for i in range(len(observations))]
+        return [np.repeat(out[i * rows:(i + 1) * rows], n // rows, axis=0) for i in range(len(observations))]
 
 
 def sampler_for(policy):

@@ -98,7 +98,13 @@ def policy_version(spec: str) -> str:
     if spec.startswith(BYOVLA_PREFIX):  # BYOVLA around a policy: its version and the wrapped one's
         from robustvla.baselines import byovla  # heavy: torch and cv2
 
-        return byovla.version(policy_version(byovla.inner_spec(spec)))
+        inner = byovla.inner_spec(spec)
+        inner_version = policy_version(inner)  # a bad spec fails here, named
+        if inner in ("expert", "random"):
+            return byovla.version(inner_version)
+        from robustvla.policies import decodes_tokens  # heavy: torch and lerobot
+
+        return byovla.version(inner_version, greedy=decodes_tokens(inner))
     if spec in ("expert", "random"):
         if spec == "expert":
             from robustvla import experts  # heavy: mujoco

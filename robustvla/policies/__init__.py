@@ -8,7 +8,7 @@ returns a trained one wrapped for :func:`robustvla.eval.rollout` (``reset`` / ``
 
 from __future__ import annotations
 
-from robustvla.policies.loading import PolicyRunner, actions_per_query, load_policy, policy_version, resolve_checkpoint
+from robustvla.policies.loading import PolicyRunner, actions_per_query, decodes_tokens, load_policy, policy_version, resolve_checkpoint
 from robustvla.policies.pi0 import (
     SIZES,
     PrefixCache,
@@ -53,5 +53,6 @@ __all__ = [
     "make_policy",
     "policy_version",
     "actions_per_query",
+    "decodes_tokens",
     "resolve_checkpoint",
 ]

@@ -116,6 +116,17 @@ def actions_per_query(source: str | Path) -> int:
     return int(json.loads((resolve_checkpoint(source) / "config.json").read_text())["chunk_size"])
 
 
+def decodes_tokens(source: str | Path) -> bool:
+    """Whether a checkpoint's policy is an autoregressive head (pi0-FAST, OpenVLA-style: greedy
+    decoding of action tokens, no sampling noise), read from its config without the weights;
+    False for pi0 and for ``lerobot:`` policies (the policy class's ``action_head``, which
+    :func:`robustvla.policies.autoregressive.is_token_policy` reads on a loaded policy)."""
+    if isinstance(source, str) and source.startswith("lerobot:"):
+        return False
+    cls = _policy_classes().get(type(PreTrainedConfig.from_pretrained(resolve_checkpoint(source))))
+    return getattr(cls, "action_head", "flow") == "tokens"
+
+
 class CheckpointError(ValueError):
     """A checkpoint folder that is not a robustvla policy checkpoint, or whose files are damaged."""
 
