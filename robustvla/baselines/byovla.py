@@ -15,7 +15,9 @@ Visually Robust" (arXiv 2410.01971). At every query of the wrapped policy:
    actions after its postprocessor's unnormalisation: the 7-d OSC delta of LIBERO in [-1, 1]).
    A region is sensitive when ``Delta >= 0.002``. The clean and region images go through the
    model together, as one forward pass of batch ``N`` x images (``batched_probe``; ours: the
-   published probe runs one pass per image, which ``batched_probe=False`` keeps).
+   published probe runs one pass per image, which ``batched_probe=False`` keeps). A greedy
+   policy (pi0-FAST, OpenVLA-style) ignores the noise: its ``N`` samples are one, computed once
+   per image (:class:`RunnerSampler`).
 3. **Edits.** Each sensitive background is recoloured with a random neutral (grey) colour and
    probed again (its noise probe on the recoloured frame) until its Delta is below the
    threshold, at most ``max_recolours`` times (the lowest-Delta colour is kept). With
