@@ -120,10 +120,13 @@ def write_training_dynamics_report(histories: dict[str, pd.DataFrame], out_dir: 
 
 def _bundle_with(out_dir: Path, history: pd.DataFrame) -> Path | None:
     """The bundle under ``out_dir/runs`` of the run ``history`` came from (``attrs["run"]``), if
-    its metrics are ``history``'s (to the last digits a CSV round trip keeps)."""
+    its metrics are ``history``'s (to the last digits a CSV round trip keeps), or the bundle a
+    rebuild read ``history`` from (``attrs["bundle"]``)."""
     from robustvla.robust.history import bundle_history
     from robustvla.track.bundles import find_bundle
 
+    if history.attrs.get("bundle") is not None:  # read from that bundle (a rebuild): its metrics, not reread
+        return Path(history.attrs["bundle"])
     run = history.attrs.get("run")
     bundle = find_bundle(out_dir / "runs", run) if run else None
     if bundle is None:
@@ -160,6 +163,7 @@ def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
             h = pd.read_csv(csvs[key], index_col=0)
         elif src.get("bundle") and (out_dir / src["bundle"]).is_dir():
             h = bundle_history(out_dir / src["bundle"])[src["columns"]]
+            h.attrs["bundle"] = out_dir / src["bundle"]
         else:
             raise FileNotFoundError(f"{out_dir}: the metrics of {key} are neither in training_dynamics_{key}.csv nor in its bundle {src.get('bundle')!r}")
         h.attrs["run"] = made.get("runs", {}).get(key)

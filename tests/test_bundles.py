@@ -99,6 +99,21 @@ def test_a_damaged_or_foreign_bundle_is_named_and_not_imported(tmp_path, monkeyp
     assert import_bundles(tmp_path / "no_such_folder") == []
 
 
+def test_a_replaced_bundle_left_by_a_crashed_export_is_neither_imported_found_nor_listed(tmp_path, monkeypatch, capsys):
+    from robustvla.cli.runs import RunsCommand, run_runs
+    from robustvla.track.bundles import bundle_folders, find_bundle
+
+    run, folder = _exported_run(tmp_path, monkeypatch)
+    aside = folder.with_name(f".{folder.name}.replaced")  # what _publish leaves if killed between its renames
+    shutil.copytree(folder, aside)
+    assert bundle_folders(folder.parent) == [folder] and bundle_folders(tmp_path / "no_such_folder") == []
+    assert find_bundle(folder.parent, run.run_id) == folder
+    assert [f for f, _, _ in import_bundles(folder.parent)] == [folder]
+    capsys.readouterr()
+    assert run_runs(RunsCommand(action="list", profile="smoke", folder=folder.parent)) == 0
+    assert capsys.readouterr().out.splitlines() == [f"{folder.name}: robustvla/smoke/train, from run {run.run_id}, 2 steps"]
+
+
 def test_a_committed_run_on_another_machines_demonstrations_is_reused_only_when_asked(tmp_path, monkeypatch, capsys):
     """The same demo config made on two machines can differ by a frame. With ``reuse_imported``
     (the pipeline's default) the imported bundle is reused and both datasets are named; its

@@ -32,7 +32,7 @@ class RunsCommand:
 
 def run_runs(cmd: RunsCommand) -> int:
     from robustvla import pipeline
-    from robustvla.track.bundles import export_runs, import_bundles, read_bundle  # heavy: mlflow
+    from robustvla.track.bundles import bundle_folders, export_runs, import_bundles, read_bundle  # heavy: mlflow
 
     folder = cmd.folder or pipeline.committed_runs(cmd.profile)
     if cmd.action == "export":
@@ -44,7 +44,7 @@ def run_runs(cmd: RunsCommand) -> int:
         for path, run_id, imported in import_bundles(folder):
             print(f"{'imported' if imported else 'present '} {run_id} {path.name}")
     else:
-        for path in sorted(p for p in folder.iterdir() if (p / "run.json").exists()) if folder.is_dir() else []:
+        for path in bundle_folders(folder):
             meta = read_bundle(path)
             done = f"unfinished at step {meta['step']:,} of " if meta.get("status") == "UNFINISHED" else ""
             print(f"{path.name}: {meta['experiment']}, from run {meta['run_id']}, {done}{meta['params'].get('train.steps', '?')} steps")

@@ -216,12 +216,19 @@ def bundle_metric_rows(folder: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def bundle_folders(root: str | Path) -> list[Path]:
+    """The bundle folders directly under ``root`` (those holding a ``run.json``), sorted by name;
+    none if ``root`` does not exist. Dot-folders (an export's temporary or replaced bundle) are skipped."""
+    root = Path(root)
+    return sorted(f for f in root.iterdir() if not f.name.startswith(".") and (f / "run.json").exists()) if root.is_dir() else []
+
+
 def find_bundle(root: str | Path, run_id: str) -> Path | None:
     """The bundle under ``root`` exported from MLflow run ``run_id`` (its origin id), or None."""
-    for meta in sorted(Path(root).glob("*/run.json")) if Path(root).is_dir() else []:
+    for folder in bundle_folders(root):
         try:
-            if json.loads(meta.read_text()).get("run_id") == run_id:
-                return meta.parent
+            if json.loads((folder / "run.json").read_text()).get("run_id") == run_id:
+                return folder
         except (OSError, json.JSONDecodeError):
             continue
     return None
@@ -263,12 +270,8 @@ def import_bundle(folder: str | Path) -> tuple[str, bool]:
 
 
 def import_bundles(root: str | Path) -> list[tuple[Path, str, bool]]:
-    """Import every bundle folder under ``root`` (none if it does not exist): (folder, run id, imported).
-    Dot-folders (an export's temporary or replaced bundle) are skipped."""
-    root = Path(root)
-    if not root.is_dir():
-        return []
-    return [(f, *import_bundle(f)) for f in sorted(root.iterdir()) if not f.name.startswith(".") and (f / "run.json").exists()]
+    """Import every bundle folder under ``root`` (:func:`bundle_folders`): (folder, run id, imported)."""
+    return [(f, *import_bundle(f)) for f in bundle_folders(root)]
 
 
-__all__ = ["BUNDLE_VERSION", "UNFINISHED_BUNDLE_VERSION", "BundleError", "bundle_name", "export_run", "export_runs", "import_bundle", "import_bundles", "read_bundle"]
+__all__ = ["BUNDLE_VERSION", "UNFINISHED_BUNDLE_VERSION", "BundleError", "bundle_folders", "bundle_name", "export_run", "export_runs", "import_bundle", "import_bundles", "read_bundle"]
