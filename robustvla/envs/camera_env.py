@@ -13,15 +13,39 @@ from typing import Any
 
 import numpy as np
 
+NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)  # hold still, gripper open: the settling steps' action
+
 
 class SimCameraEnv:
     """Mixin for an env with ``cameras``, ``instruction``, ``agent_pos()``, ``render_cameras()``,
-    ``_control_step(action)``, ``check_success()`` and the counters ``step_count``,
-    ``render_every``, ``max_episode_steps``, ``init_state_index``, ``timers``: gymnasium's
-    ``step`` (a 7-d action clipped to [-1, 1], success terminates), the observation dict with the
-    last-frame rule, and ``render`` (the main camera)."""
+    ``_control_step(action)``, ``check_success()``, ``settle_steps`` and the counters
+    ``step_count``, ``render_every``, ``max_episode_steps``, ``init_state_index``, ``timers``:
+    gymnasium's ``step`` (a 7-d action clipped to [-1, 1], success terminates), the end of a reset
+    (settling, the counters, the first observation), the observation dict with the last-frame
+    rule, and ``render`` (the main camera)."""
 
     _frames: dict[str, np.ndarray] | None = None
+
+    @staticmethod
+    def _init_state_option(options: dict | None):
+        """``options["init_state"]`` (None when absent); any other reset option is an error."""
+        options = dict(options or {})
+        init_state = options.pop("init_state", None)
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['init_state']")
+        return init_state
+
+    def _settled_reset(self, init_state) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The end of every reset, once the scene is placed and the controllers restarted:
+        ``settle_steps`` no-op control steps, the counters zeroed, and gymnasium's (observation,
+        info) with a fresh frame."""
+        self.init_state_index = None if init_state is None else int(init_state)
+        for _ in range(self.settle_steps):
+            self._control_step(NOOP_ACTION)
+        self.step_count = 0
+        self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}
+        info = {"success": False, "is_success": False, "rendered": True, "step": 0, "init_state": self.init_state_index}
+        return self._observation(render=True), info
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float64)

@@ -57,7 +57,6 @@ from robustvla.envs.libero_setup import ensure_libero
 SUITE_MAX_STEPS = {"libero_spatial": 280, "libero_object": 280, "libero_goal": 300, "libero_10": 520, "libero_90": 400}
 CAMERAS = {"image": "agentview", "image2": "robot0_eye_in_hand"}  # lerobot key -> MuJoCo camera
 SETTLE_STEPS = 10
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 MAX_INSTRUCTION_LEN = 512
 PHYSICS = ("lean", "robosuite")  # control loops: robustvla's lean one, robosuite's own
 
@@ -338,10 +337,7 @@ class LiberoEnv(SimCameraEnv, gym.Env):
 
         LIBERO/robosuite samplers draw from numpy's global generator: ``seed`` seeds it."""
         super().reset(seed=seed)
-        options = dict(options or {})
-        init_state = options.pop("init_state", None)
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['init_state']")
+        init_state = self._init_state_option(options)
         if seed is not None:
             np.random.seed(seed)
         self._rs.reset()
@@ -352,14 +348,8 @@ class LiberoEnv(SimCameraEnv, gym.Env):
             if not 0 <= int(init_state) < n:
                 raise ValueError(f"init_state must be in 0..{n - 1}, got {init_state}")
             self._rs.set_init_state(self._init_states[int(init_state)])
-        self.init_state_index = None if init_state is None else int(init_state)
         self._reset_controllers()
-        for _ in range(self.settle_steps):
-            self._control_step(NOOP_ACTION)
-        self.step_count = 0
-        self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}
-        info = {"success": False, "is_success": False, "rendered": True, "step": 0, "init_state": self.init_state_index}
-        return self._observation(render=True), info
+        return self._settled_reset(init_state)
 
     def _reset_controllers(self) -> None:
         """Clear what a soft reset leaves behind (gripper command ramp, OSC goal, solver

@@ -51,7 +51,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from robustvla.envs.camera_env import SimCameraEnv
+from robustvla.envs.camera_env import NOOP_ACTION, SimCameraEnv
 from robustvla.envs.fr5 import model as M
 from robustvla.envs.fr5.controller import CONTROL_DT, HOME, DiffIKController
 from robustvla.envs.fr5.objects import CLUTTER, OBJECTS, footprint_radius
@@ -60,7 +60,6 @@ from robustvla.envs.libero_env import PHYSICS, instruction_space
 
 CAMERAS = {"image": "zed2", "image2": "wrist"}  # lerobot key -> MuJoCo camera
 SETTLE_STEPS = 5
-NOOP_ACTION = np.array([0, 0, 0, 0, 0, 0, -1], dtype=np.float64)
 POS_SCALE, ROT_SCALE = 0.05, 0.5  # m and rad per unit action
 N_INIT_STATES = 50
 PLACE_X, PLACE_Y = (0.33, 0.58), (-0.20, 0.20)
@@ -329,10 +328,7 @@ class FR5Env(SimCameraEnv, gym.Env):
         """A new placement: from the env's generator (seeded by ``seed``), or evaluation
         placement ``options["init_state"]`` (0..49)."""
         super().reset(seed=seed)
-        options = dict(options or {})
-        init_state = options.pop("init_state", None)
-        if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; valid: ['init_state']")
+        init_state = self._init_state_option(options)
         if init_state is not None:
             if not isinstance(init_state, (int, np.integer)) or not 0 <= int(init_state) < N_INIT_STATES:
                 raise ValueError(f"init_state must be in 0..{N_INIT_STATES - 1}, got {init_state}")
@@ -348,14 +344,8 @@ class FR5Env(SimCameraEnv, gym.Env):
             self.place_object(name, (x, y, M.TABLE_TOP), yaw)
         for hook in self.reset_hooks:
             hook(self)
-        self.init_state_index = None if init_state is None else int(init_state)
         self.restart_controller()
-        for _ in range(self.settle_steps):
-            self._control_step(NOOP_ACTION)
-        self.step_count = 0
-        self.timers = {"physics_seconds": 0.0, "render_seconds": 0.0}
-        info = {"success": False, "is_success": False, "rendered": True, "step": 0, "init_state": self.init_state_index}
-        return self._observation(render=True), info
+        return self._settled_reset(init_state)
 
     def restart_controller(self) -> None:
         """Re-base the controller on the current joints (after placing things by state)."""
