@@ -1,4 +1,5 @@
-"""Shared fixtures: one small real LIBERO env per test session (building one takes ~15 s)."""
+"""Shared fixtures and helpers: one small real LIBERO env per test session (building one takes
+~15 s), the real ``small`` pi0 at random weights, a private MLflow store."""
 
 from __future__ import annotations
 
@@ -69,6 +70,37 @@ def spatial_env():
     env = envs.make("libero_spatial", task=0, resolution=64)
     yield env
     env.close()
+
+
+@pytest.fixture(scope="module")
+def small_pi0(tmp_path_factory):
+    """The real ``small`` pi0 (random weights, seed 0, 64 px) with its processors, saved as a
+    checkpoint: (its PolicyRunner, the checkpoint folder). One per test module."""
+    import torch
+
+    from robustvla.policies import PolicyRunner
+    from robustvla.policies.fake_data import make_fake_dataset
+    from robustvla.robust.data import InMemoryDemos
+    from robustvla.robust.trainer import TrainArgs, build_policy
+
+    folder = tmp_path_factory.mktemp("ckpt")
+    demos = InMemoryDemos(make_fake_dataset(folder / "fake", episodes=2, length=12, resolution=64), chunk_size=10, resolution=64)
+    torch.manual_seed(0)
+    policy, pre, post = build_policy(TrainArgs(dataset="-", size="small"), demos)
+    for part in (policy, pre, post):
+        part.save_pretrained(folder / "pretrained_model")
+    return PolicyRunner(policy, pre, post), folder / "pretrained_model"
+
+
+def edit_distance(a, b) -> int:
+    """Levenshtein distance between two sequences (of words, for the instruction perturbations)."""
+    prev = list(range(len(b) + 1))
+    for i, x in enumerate(a, 1):
+        cur = [i]
+        for j, y in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y)))
+        prev = cur
+    return prev[-1]
 
 
 @pytest.fixture()

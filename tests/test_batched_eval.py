@@ -11,24 +11,9 @@ from robustvla.eval import harness
 from robustvla.eval.lockstep import BatchedRunner, PerEpisodePolicies, rollout_lockstep
 from robustvla.eval.specs import Cell, EnvSettings
 from robustvla.policies import PolicyRunner
-from robustvla.policies.fake_data import make_fake_dataset
-from robustvla.robust.data import InMemoryDemos
-from robustvla.robust.trainer import TrainArgs, build_policy
 
 torch.set_num_threads(1)
 RES = 64
-
-
-@pytest.fixture(scope="module")
-def small_policy(tmp_path_factory):
-    """The real ``small`` pi0 (random weights) with its processors, saved as a checkpoint."""
-    folder = tmp_path_factory.mktemp("ckpt")
-    demos = InMemoryDemos(make_fake_dataset(folder / "fake", episodes=2, length=12, resolution=RES), chunk_size=10, resolution=RES)
-    torch.manual_seed(0)
-    policy, pre, post = build_policy(TrainArgs(dataset="-", size="small"), demos)
-    for part in (policy, pre, post):
-        part.save_pretrained(folder / "pretrained_model")
-    return PolicyRunner(policy, pre, post), folder / "pretrained_model"
 
 
 def _obs(seed: int, task: str = "put the cream cheese in the bowl") -> dict:
@@ -62,17 +47,17 @@ def _batched(runner: PolicyRunner, batch_size: int, seeds: list[int]) -> dict[in
     return out
 
 
-def test_a_batch_of_one_is_the_single_query_bit_for_bit(small_policy):
-    runner, _ = small_policy
+def test_a_batch_of_one_is_the_single_query_bit_for_bit(small_pi0):
+    runner, _ = small_pi0
     for seed in EPISODES:
         got = _batched(runner, 1, [seed])[seed]
         want = _alone(runner, seed)
         assert all(np.array_equal(g, w) for g, w in zip(got, want, strict=True))
 
 
-def test_an_episodes_chunks_depend_on_the_batch_size_only(small_policy):
+def test_an_episodes_chunks_depend_on_the_batch_size_only(small_pi0):
     """Not on its partners, its row, or how many rows are real (the rest are filled)."""
-    runner, _ = small_policy
+    runner, _ = small_pi0
     ref = _batched(runner, 4, [11, 22, 33])
     for seeds in ([33, 11, 22], [22], [11, 33]):
         got = _batched(runner, 4, seeds)
@@ -83,10 +68,10 @@ def test_an_episodes_chunks_depend_on_the_batch_size_only(small_policy):
     assert not np.allclose(ref[11][0], ref[33][0], atol=1e-3)  # episodes do not share noise or inputs
 
 
-def test_queries_under_inference_mode_are_the_no_grad_queries_bit_for_bit(small_policy):
+def test_queries_under_inference_mode_are_the_no_grad_queries_bit_for_bit(small_pi0):
     """The query entry points run under ``torch.inference_mode``; the chunks equal those under
     ``torch.no_grad`` (what they ran under before), alone and batched, so no cell changes."""
-    runner, _ = small_policy
+    runner, _ = small_pi0
     for seed in EPISODES:
         runner.reset(seed=seed)
         with torch.no_grad():
@@ -100,13 +85,13 @@ def test_queries_under_inference_mode_are_the_no_grad_queries_bit_for_bit(small_
     assert all(np.array_equal(_batched(runner, 4, list(EPISODES))[seed][0], want[slot]) for slot, seed in enumerate(EPISODES))
 
 
-def test_an_instruction_first_embedded_by_a_query_still_trains(small_policy):
+def test_an_instruction_first_embedded_by_a_query_still_trains(small_pi0):
     """The text encoder's process-wide cache is filled inside an inference-mode query; what it
     gives later, outside that mode, is a normal tensor (``encode`` stacks its cached rows), so a
     training step on that instruction can back-propagate through it."""
     from robustvla.policies.text_encoder import get_text_encoder
 
-    runner, _ = small_policy
+    runner, _ = small_pi0
     task = "a sentence no test embedded before the query 7f3c"
     runner.reset(seed=0)
     runner.select_chunk(_obs(0, task))
@@ -162,13 +147,13 @@ def _digests(episodes: list[dict]) -> dict[int, tuple]:
 
 
 @pytest.mark.slow
-def test_cell_episodes_are_the_same_with_any_grouping_in_lockstep(small_policy):
+def test_cell_episodes_are_the_same_with_any_grouping_in_lockstep(small_pi0):
     """The real small pi0 in LIBERO: a cell's episodes with 3 envs per worker are the same
     whether they run together or in other blocks; with a batch of one, the same as run one by
     one (the path of ``envs_per_worker=1``)."""
     from robustvla.policies import policy_version
 
-    _, ckpt = small_policy
+    _, ckpt = small_pi0
     settings = dict(resolution=RES, n_action_steps=5, max_steps=15)
 
     def cell(n):
@@ -188,12 +173,12 @@ def test_cell_episodes_are_the_same_with_any_grouping_in_lockstep(small_policy):
 
 
 @pytest.mark.slow
-def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_policy, tmp_path, capsys):
+def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_pi0, tmp_path, capsys):
     """Through the sweep path: 3 episodes in blocks of 2 envs; a lost record is run again
     alone in its block and comes back the same. The progress bar counts episodes, not blocks."""
     from robustvla.policies import policy_version
 
-    _, ckpt = small_policy
+    _, ckpt = small_pi0
     cell = Cell(str(ckpt), policy_version(str(ckpt)), "libero_spatial", 0, "clean", episodes=3, env=EnvSettings(resolution=RES, n_action_steps=5, max_steps=10, envs_per_worker=2))
     try:
         (summary,) = harness.run_cells([cell], tmp_path, workers=1, log_mlflow=False, progress=True)
@@ -208,10 +193,10 @@ def test_run_cells_in_lockstep_blocks_resumes_to_the_same_episodes(small_policy,
         harness._close_cached_envs()
 
 
-def test_only_flow_matching_checkpoints_and_per_episode_policies_step_in_lockstep(small_policy, tmp_path):
+def test_only_flow_matching_checkpoints_and_per_episode_policies_step_in_lockstep(small_pi0, tmp_path):
     """Token heads (their per-episode decode counters) and policies that fail to load run a
     block one episode at a time, as with one env per worker."""
-    _, ckpt = small_policy
+    _, ckpt = small_pi0
     try:
         assert harness._steps_in_lockstep("expert") and harness._steps_in_lockstep("random") and harness._steps_in_lockstep(f"byovla:{ckpt}")
         assert harness._steps_in_lockstep(str(ckpt))

@@ -156,24 +156,7 @@ def test_action_delta_is_the_weighted_translation_distance():
     assert action_delta(a, b, BYOVLAConfig().weights) == pytest.approx(0.5)
 
 
-# ------------------------------------------------------------------ the real small pi0
-@pytest.fixture(scope="module")
-def small_pi0(tmp_path_factory):
-    """The real ``small`` pi0 (random weights) with its processors, saved as a checkpoint."""
-    from robustvla.policies import PolicyRunner
-    from robustvla.policies.fake_data import make_fake_dataset
-    from robustvla.robust.data import InMemoryDemos
-    from robustvla.robust.trainer import TrainArgs, build_policy
-
-    folder = tmp_path_factory.mktemp("ckpt")
-    demos = InMemoryDemos(make_fake_dataset(folder / "fake", episodes=2, length=12, resolution=RES), chunk_size=10, resolution=RES)
-    torch.manual_seed(0)
-    policy, pre, post = build_policy(TrainArgs(dataset="-", size="small"), demos)
-    for part in (policy, pre, post):
-        part.save_pretrained(folder / "pretrained_model")
-    return PolicyRunner(policy, pre, post), folder / "pretrained_model"
-
-
+# ------------------------------------------------------------------ the real small pi0 (conftest's small_pi0)
 def test_with_identical_noise_two_clean_probes_agree_exactly(small_pi0, spatial_env):
     runner, _ = small_pi0
     obs, _ = spatial_env.reset(seed=0, options={"init_state": 0})

@@ -17,6 +17,7 @@ import torch
 from robustvla import perturbations as P
 from robustvla.perturbations import _vocab
 from robustvla.perturbations.libero_instructions import LIBERO_INSTRUCTIONS, all_instructions
+from conftest import edit_distance
 
 ACTION = P.names("action")
 OBSERVATION = P.names("observation")
@@ -203,18 +204,8 @@ def _distance(name, level, seeds=range(6)):
         else:
             for inst in all_instructions()[::4]:
                 a, b = inst.lower().split(), p(inst).lower().split()
-                d.append(_edit_distance(a, b) / len(a))
+                d.append(edit_distance(a, b) / len(a))
     return float(np.mean(d))
-
-
-def _edit_distance(a, b):
-    prev = list(range(len(b) + 1))
-    for i, x in enumerate(a, 1):
-        cur = [i]
-        for j, y in enumerate(b, 1):
-            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y)))
-        prev = cur
-    return prev[-1]
 
 
 @pytest.mark.parametrize("name", P.names())

@@ -14,6 +14,7 @@ from robustvla.envs.fr5 import FR5Env
 from robustvla.envs.fr5.perturbed import FR5PerturbedEnv, as_fr5_perturbations
 from robustvla.envs.wrappers import PerturbAction
 from robustvla.perturbations.real_world import DIALECT, FILLERS, HOMOPHONES, NEON_COLORS
+from conftest import edit_distance
 
 NAMES = P.REAL_WORLD_NAMES
 TEXT = "pick up the blue bowl on the blue plate"
@@ -79,22 +80,12 @@ def _distance(name, level, seeds=range(8)):
             d += [np.abs(p(x, step=t) - x).mean() for t, x in enumerate(a)]
         elif name == "instruction/speech_recognition":
             for text in TEXTS:
-                d.append(_edit_distance(text.split(), p(text).split()) / len(text.split()))
+                d.append(edit_distance(text.split(), p(text).split()) / len(text.split()))
         elif name == "environment/neon_light":
             d.append(float(np.linalg.norm(p.light_at(0)[0])))
         else:
             d.append(len(p.choose(CLUTTER)))
     return float(np.mean(d))
-
-
-def _edit_distance(a, b):
-    prev = list(range(len(b) + 1))
-    for i, x in enumerate(a, 1):
-        cur = [i]
-        for j, y in enumerate(b, 1):
-            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y)))
-        prev = cur
-    return prev[-1]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -185,7 +176,7 @@ def test_speech_errors_of_each_kind_follow_the_rule_table(kind):
             diff = [(a, b) for a, b in zip(words, out, strict=True) if a != b]
             assert len(diff) == 1 and diff[0][1] in HOMOPHONES[diff[0][0]]
         elif kind == "drop":
-            assert len(out) == len(words) - 1 and _edit_distance(words, out) == 1
+            assert len(out) == len(words) - 1 and edit_distance(words, out) == 1
         elif kind == "repeat":
             assert len(out) == len(words) + 1 and any(out[i] == out[i + 1] for i in range(len(out) - 1))
         elif kind == "dialect":
