@@ -10,7 +10,10 @@ depend on what the weights learned, except that a token head decodes until EOS o
 episode rows say how many actions each query returned). For each backbone, in alternated rounds:
 
 - **training**: ``--steps`` steps of ``robustvla.robust.trainer.train`` (``baseline``, batch
-  ``--batch``) on a synthetic dataset at the resolution; steps/s after the first ``--warmup``;
+  ``--batch``) on ``--dataset`` (a demonstrations folder; default a synthetic dataset at the
+  resolution); steps/s after the first ``--warmup``. pi0-FAST's step grows with the longest FAST
+  sequence in a batch, which the data set: the synthetic chunks encode to at most 22 tokens, the
+  cpu profile's LIBERO demos to 53, so price it on the real demos;
 - **episode**: a fixed-length episode (``--episode-steps``, success hidden) of the trained
   checkpoint through ``harness.make_policy`` on ``libero_spatial`` task 0 with the cpu profile's
   visuals, rendering each query's frame as the sweeps do (every ``n_action_steps`` steps, every
@@ -64,6 +67,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--episode-steps", type=int, default=60)
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--out", type=Path, default=None, help="write backbone_costs.md into this folder")
+    ap.add_argument("--dataset", type=Path, default=None, help="train on this demonstrations folder (default: a synthetic dataset)")
     args = ap.parse_args(argv)
 
     import mlflow
@@ -82,8 +86,12 @@ def main(argv: list[str] | None = None) -> dict:
     from robustvla.track.versions import machine_description
 
     prof = get_profile("cpu")
-    data = work / "fake"
-    make_fake_dataset(data, episodes=8, length=60, resolution=args.resolution)
+    data = args.dataset
+    if data is None:
+        data = work / "fake"
+        make_fake_dataset(data, episodes=8, length=60, resolution=args.resolution)
+    elif not (data / "meta" / "info.json").exists():
+        raise SystemExit(f"--dataset {data}: not a LeRobotDataset folder (no meta/info.json); make one with `robustvla demos`")
     env = envs.make(prof.suite, task=prof.tasks[0], **{**prof.env_kwargs(), "resolution": args.resolution})
     train_sps = {b: [] for b in args.backbones}
     episodes = {b: [] for b in args.backbones}
@@ -108,7 +116,8 @@ def main(argv: list[str] | None = None) -> dict:
     lines = ["# Backbone costs: a training step and an evaluation episode, side by side", "",
              f"`{' '.join(shlex.quote(a) for a in ['.venv/bin/python', 'benchmarks/backbone_costs.py', *(argv if argv is not None else sys.argv[1:])])}`, "
              f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%d %H:%M} UTC, {machine_description()}, one torch thread, "
-             f"size small, {args.resolution} px, random-init weights, {args.rounds} alternated rounds (medians).", "",
+             f"size small, {args.resolution} px, random-init weights, {args.rounds} alternated rounds (medians); "
+             f"trained on {'`' + data.name + '`' if args.dataset else 'a synthetic dataset'}.", "",
              f"| backbone | actions returned per query | train steps/s (batch {args.batch}) | train step / pi0's | episode wall s ({args.episode_steps} steps) | episode / pi0's | of it, policy s |",
              "|---|---|---|---|---|---|---|"]
     for label, r in rows.items():

@@ -49,12 +49,20 @@ UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for B
 DEMO_EPISODES_PER_MIN = 9.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
 # The token heads' costs as multiples of pi0's, measured side by side (benchmarks/backbone_costs.py,
-# reports/cpu/backbone_costs.md: small, 128 px, the cpu visuals, one thread, random-init weights,
-# 2026-12-23 on a 2-core AMD EPYC): a baseline training step, and a fixed-length evaluation episode
-# (OpenVLA-style queries and renders at every step). A robust fine-tune of OpenVLA-style (its exact
-# bin search) is not measured: it is priced at pi0's robust step. BYOVLA around OpenVLA-style
-# probes at each of its 5x queries: priced at the same episode ratio, likely an underestimate.
-BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 1.30, "openvla": 0.89}
+# small, 128 px, the cpu visuals, one thread, random-init weights, on a 2-core AMD EPYC):
+# - a baseline training step, on the cpu LIBERO demos (reports/cpu/backbone_costs.md, 2026-12-24).
+#   pi0-FAST's step grows with the longest FAST sequence in a batch: 53 tokens on these demos, 22 on
+#   the synthetic data of the first run (2026-12-23), which priced it at 1.30x. In operation (batch
+#   64, two threads) its 20,000-step baseline ran at a median 3.35 steps/s against OpenVLA-style's
+#   7.16, the 2.2x this run gives;
+# - a fixed-length evaluation episode, from the synthetic-data run (OpenVLA-style queries and renders
+#   at every step; 2.61x again on the demos' run). On the demos' tokenizer a random-init pi0-FAST
+#   may decode up to a 107-token limit (45 on the synthetic one) and cost 3.01x; trained weights end
+#   at EOS, so the first run's 1.61x is kept.
+# A robust fine-tune of OpenVLA-style (its exact bin search) is not measured: it is priced at pi0's
+# robust step. BYOVLA around OpenVLA-style probes at each of its 5x queries: priced at the same
+# episode ratio, likely an underestimate.
+BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 2.15, "openvla": 0.99}
 BACKBONE_EPISODE_COST = {"pi0": 1.0, "pi0_fast": 1.61, "openvla": 2.57}
 
 
