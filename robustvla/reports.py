@@ -312,7 +312,7 @@ def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str |
     (``fig_pi0_vs_fast.png``) and ``backbones.md`` from one row per episode of the 17-row cells
     and of the level sweep, and the inference timing; all saved beside them (the sweep and the
     timing read from there when None)."""
-    from robustvla.eval.backbones import backbone_summary, backbones_markdown, decode_counts
+    from robustvla.eval.backbones import backbone_summary, backbones_markdown, decode_counts, fast_trend_tests
     from robustvla.eval.robust_sweep import paired_gains
     from robustvla.eval.table1 import paired_table_from_episodes
     from robustvla.plots.backbones import backbones_figure
@@ -333,7 +333,8 @@ def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str |
     gains = paired_gains(sweep, "pi0-FAST", "pi0", paper=None) if sweep is not None and {"pi0", "pi0-FAST"} <= set(sweep.policy) else None
     md = out_dir / "backbones.md"
     decodes = pd.concat([decode_counts(episodes), *([decode_counts(sweep)] if sweep is not None else [])], ignore_index=True)
-    md.write_text(backbones_markdown(summary, versus, gains, speed, {**made, "profile": prof.name}, decodes))
+    trend = fast_trend_tests(sweep) if gains is not None and len(gains) else None
+    md.write_text(backbones_markdown(summary, versus, gains, speed, {**made, "profile": prof.name}, decodes, trend))
     _append_cost(md, made)
     paths = [md, out_dir / "fig3c_backbones.png"]
     backbones_figure(summary, title=f"Backbones: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(paths[-1], dpi=120)

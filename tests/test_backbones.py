@@ -246,3 +246,31 @@ def test_undecodable_sequences_are_counted_per_cell_and_reported():
     text = "\n".join(decode_markdown(counts))
     assert "| pi0-FAST | 1 | 50 | 2 (4.0%) | 1 (2.0%) |" in text and "| pi0-FAST | 0 | clean | 2 | 50 | 2 | 1 |" in text
     assert decode_markdown(decode_counts(eps[eps.policy == "pi0"])) == []  # no token head: no section
+
+
+def test_the_report_tests_whether_pi0s_lead_over_pi0_fast_widens_with_the_level():
+    """The appendix claims the gap widens with severity: the report fits the policy x level
+    interaction (07's logistic model), and reads a widening and a flat gap apart."""
+    from robustvla.eval.backbones import backbones_markdown, fast_trend_tests
+    from robustvla.eval.robust_sweep import paired_gains
+
+    rng = np.random.default_rng(0)
+    n, levels = 200, (0.0, 0.5, 1.0)
+    rows = []
+    for name, fast_drop in (("action/gaussian", 0.6), ("observation/gaussian", 0.1)):
+        for level in levels:
+            spec = "clean" if level == 0 else name
+            if level == 0 and name != "action/gaussian":
+                continue  # one clean cell serves both perturbations
+            for who, drop in (("pi0", 0.1), ("pi0-FAST", fast_drop)):
+                rows.append(pd.DataFrame({"policy": who, "task": 0, "perturbation": spec, "level": level, "index": np.arange(n), "outcome": "done",
+                                          "success": rng.random(n) < 0.8 - drop * level}))
+    sweep = pd.concat(rows, ignore_index=True)
+    trend = fast_trend_tests(sweep).set_index("perturbation")
+    assert list(trend.index) == ["action/gaussian", "observation/gaussian"] and (trend.pairs == 3 * n).all()
+    assert trend.loc["action/gaussian", "coef"] > 0 and trend.loc["action/gaussian", "p_value"] < 1e-3
+    assert trend.loc["observation/gaussian", "p_value"] > 0.01
+    summary = pd.DataFrame(columns=["policy", "comparable"])
+    text = backbones_markdown(summary, {}, paired_gains(sweep, "pi0-FAST", "pi0", paper=None), None, {}, None, trend.reset_index())
+    assert "| action/gaussian | 600 | 3 |" in text and "the gap widens with the level, as in the paper" in text
+    assert "no trend 600 pairs can tell from zero" in text

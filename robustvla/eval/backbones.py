@@ -149,11 +149,22 @@ def decode_markdown(counts: pd.DataFrame) -> list[str]:
     return lines
 
 
+def fast_trend_tests(sweep: pd.DataFrame) -> pd.DataFrame:
+    """Per perturbation of the level sweep: does pi0's lead over pi0-FAST grow with the level?
+    :func:`robustvla.eval.robust_sweep.interaction_test` with pi0-FAST as the control and pi0 as
+    the treated policy (``coef`` > 0: the gap widens, as the paper's appendix finds)."""
+    from robustvla.eval.robust_sweep import interaction_test
+
+    names = [p for p in dict.fromkeys(sweep.perturbation) if p != "clean"]
+    return pd.DataFrame([interaction_test(sweep, name, control="pi0-FAST", treated="pi0") for name in names])
+
+
 def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], fast_gains: pd.DataFrame | None, speed: dict | None, made: dict,
-                       decodes: pd.DataFrame | None = None) -> str:
+                       decodes: pd.DataFrame | None = None, fast_trend: pd.DataFrame | None = None) -> str:
     """The report: clean success and comparability, per-modality success and drop, each backbone
-    against pi0 per modality (paired, McNemar), the noise-level gap, the inference cost, and the
-    token heads' undecodable sequences per cell (``decodes``: :func:`decode_counts`)."""
+    against pi0 per modality (paired, McNemar), the noise-level gap and whether it widens
+    (``fast_trend``: :func:`fast_trend_tests`), the inference cost, and the token heads'
+    undecodable sequences per cell (``decodes``: :func:`decode_counts`)."""
     from robustvla.eval.versus import modality_verdicts
 
     lines = ["# Three backbones (paper Fig. 3c; appendix fig:robust_test_step)", "",
@@ -180,6 +191,19 @@ def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], f
         for r in fast_gains.itertuples():
             lines.append(f"| {r.perturbation} | {100 * r.level:g}% | {r.pairs} | {100 * r.control_rate:.0f}% | {100 * r.treated_rate:.0f}% | "
                          f"{100 * r.gain:+.1f} [{100 * r.gain_low:+.0f}, {100 * r.gain_high:+.0f}] | {r.mcnemar_p:.3g} |")
+    if fast_trend is not None and len(fast_trend):
+        lines += ["", "### Does the gap widen with the level?", "",
+                  "The episode-level logistic model of `07_robust_sweep` (`success ~ pi0 + level + pi0 x level + task`, clean as level 0, "
+                  "the interaction by the likelihood ratio; episodes taken as independent). The paper's claim is a positive `pi0 x level`.", "",
+                  "| perturbation | pairs | levels | pi0 x level | p | verdict |", "|---|---|---|---|---|---|"]
+        for r in fast_trend.itertuples():
+            if not np.isfinite(r.p_value):
+                verdict = f"not testable: {r.note}"
+            elif r.p_value < 0.05:
+                verdict = "the gap widens with the level, as in the paper" if r.coef > 0 else "the gap narrows with the level: against the paper"
+            else:
+                verdict = f"no trend {r.pairs} pairs can tell from zero"
+            lines.append(f"| {r.perturbation} | {r.pairs} | {r.levels} | {r.coef:+.2f} | {r.p_value:.3g} | {verdict} |")
     if speed:
         lines += ["", "## Inference cost, measured side by side (one torch thread, the same observations)", "",
                   "| backbone | s/query median [q25, q75] | policy s/episode median |", "|---|---|---|"]
