@@ -60,8 +60,10 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 #   may decode up to a 107-token limit (45 on the synthetic one) and cost 3.01x; trained weights end
 #   at EOS, so the first run's 1.61x is kept.
 # A robust fine-tune of OpenVLA-style (its exact bin search) is not measured: it is priced at pi0's
-# robust step. BYOVLA around OpenVLA-style probes at each of its 5x queries: priced at the same
-# episode ratio, likely an underestimate.
+# robust step. BYOVLA around OpenVLA-style is priced at BYOVLA(pi0)'s episode times the same
+# episode ratio; from its measured parts (a greedy probe 0.148 s against a 0.029 s plain query, 100
+# probed queries per 100 steps against pi0's 10) it costs about 2.1x a BYOVLA(pi0) episode, so
+# this overstates it by about 20% until 06 measures it in operation.
 BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 2.15, "openvla": 0.99}
 BACKBONE_EPISODE_COST = {"pi0": 1.0, "pi0_fast": 1.61, "openvla": 2.57}
 
