@@ -54,7 +54,7 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 #   pi0-FAST's step grows with the longest FAST sequence in a batch: 53 tokens on these demos, 22 on
 #   the synthetic data of the first run (2026-12-23), which priced it at 1.30x. In operation (batch
 #   64, two threads) its 20,000-step baseline ran at a median 3.35 steps/s against OpenVLA-style's
-#   7.16, the 2.2x this run gives;
+#   7.16: 2.14x OpenVLA-style's step, as in this run (4.37 / 2.01 steps/s = 2.17x);
 # - a fixed-length evaluation episode, from the synthetic-data run (OpenVLA-style queries and renders
 #   at every step; 2.61x again on the demos' run). On the demos' tokenizer a random-init pi0-FAST
 #   may decode up to a 107-token limit (45 on the synthetic one) and cost 3.01x; trained weights end
