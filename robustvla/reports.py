@@ -332,7 +332,8 @@ def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str |
     versus = {b: paired_table_from_episodes(labelled, "pi0", b) for b in summary.policy if b != "pi0" and "pi0" in set(summary.policy)}
     gains = paired_gains(sweep, "pi0-FAST", "pi0", paper=None) if sweep is not None and {"pi0", "pi0-FAST"} <= set(sweep.policy) else None
     md = out_dir / "backbones.md"
-    decodes = pd.concat([decode_counts(episodes), *([decode_counts(sweep)] if sweep is not None else [])], ignore_index=True)
+    # the sweep's clean cells are the 17-row set's own: counted once
+    decodes = pd.concat([decode_counts(episodes), *([decode_counts(sweep)] if sweep is not None else [])], ignore_index=True).drop_duplicates(["policy", "task", "perturbation"])
     trend = fast_trend_tests(sweep) if gains is not None and len(gains) else None
     md.write_text(backbones_markdown(summary, versus, gains, speed, {**made, "profile": prof.name}, decodes, trend))
     _append_cost(md, made)

@@ -274,3 +274,15 @@ def test_the_report_tests_whether_pi0s_lead_over_pi0_fast_widens_with_the_level(
     text = backbones_markdown(summary, {}, paired_gains(sweep, "pi0-FAST", "pi0", paper=None), None, {}, None, trend.reset_index())
     assert "| action/gaussian | 600 | 3 |" in text and "the gap widens with the level, as in the paper" in text
     assert "no trend 600 pairs can tell from zero" in text
+
+
+def test_a_level_sweeps_decodes_are_counted_per_level_cell():
+    """The pi0/pi0-FAST level sweep's rows name a cell by perturbation and level: each level is
+    its own cell, and its clean cell (level 0) keeps the name the 17-row set gives it."""
+    from robustvla.eval.backbones import decode_counts
+
+    sweep = pd.DataFrame({"policy": "pi0-FAST", "task": 0, "perturbation": ["clean", "action/gaussian", "action/gaussian", "action/gaussian"],
+                          "level": [0.0, 0.025, 0.5, 0.5], "index": [0, 0, 0, 1], "outcome": "failure", "queries": 10, "decode_failed": [0, 1, 2, 3], "decode_relaxed": 0})
+    counts = decode_counts(sweep)
+    assert counts.perturbation.tolist() == ["clean", "action/gaussian@0.025", "action/gaussian@0.5"]
+    assert counts.decode_failed.tolist() == [0, 1, 5] and counts.episodes.tolist() == [1, 1, 2]

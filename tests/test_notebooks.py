@@ -184,6 +184,7 @@ def _check_backbones(out, prof):
     assert eps.groupby("policy").checkpoint.nunique().eq(1).all() and eps.checkpoint.nunique() == 3  # three trained policies
     sweep = pd.read_csv(out / "backbones_sweep_episodes.csv")
     assert set(sweep.policy) == {"pi0", "pi0-FAST"} and set(sweep.level) == {0.0, *prof.levels}
+    assert sweep[sweep.policy == "pi0-FAST"].decode_failed.notna().all() and sweep[sweep.policy == "pi0"].decode_failed.isna().all()  # the level cells' decodes are counted too
     report = (out / "backbones.md").read_text()
     assert "| pi0-FAST |" in report and "comparable" in report and "pi0-FAST against pi0, paired per modality" in report and "s/query" in report
     heads = eps[eps.policy != "pi0"]  # the token heads count their undecodable sequences per episode; pi0 has no such counter

@@ -120,14 +120,18 @@ def decode_counts(eps: pd.DataFrame) -> pd.DataFrame:
     mine = eps[(eps.outcome != "error") & eps.decode_failed.notna()]
     if mine.empty:
         return pd.DataFrame(columns=cols)
+    if "level" in mine:  # a level sweep's rows (robust_sweep_rows): a cell is its name at its level
+        level = mine.level.fillna(0.0)
+        mine = mine.assign(perturbation=[f"{name}@{lv:g}" if lv > 0 else name for name, lv in zip(mine.perturbation, level)])
     out = mine.groupby(["policy", "task", "perturbation"], sort=False).agg(episodes=("index", "size"), queries=("queries", "sum"), decode_failed=("decode_failed", "sum"),
                                                                       decode_relaxed=("decode_relaxed", "sum")).reset_index()
     return out.astype({k: int for k in ("episodes", "queries", "decode_failed", "decode_relaxed")})[cols]
 
 
 def decode_markdown(counts: pd.DataFrame) -> list[str]:
-    """The report's section on undecodable action sequences: per token head the totals, then every
-    cell with a failed or relaxed decode."""
+    """The report's section on undecodable action sequences: per token head the totals (failed and
+    relaxed decodes), then every cell with a failed decode; relaxed decodes per cell stay in the
+    episode CSVs."""
     if counts.empty:
         return []
     lines = ["", "## Undecodable action sequences (token heads)", "",
@@ -139,11 +143,11 @@ def decode_markdown(counts: pd.DataFrame) -> list[str]:
         q = int(g.queries.sum())
         lines.append(f"| {policy} | {len(g)} | {q:,} | {int(g.decode_failed.sum()):,} ({100 * g.decode_failed.sum() / max(q, 1):.1f}%) | "
                      f"{int(g.decode_relaxed.sum()):,} ({100 * g.decode_relaxed.sum() / max(q, 1):.1f}%) |")
-    bad = counts[(counts.decode_failed > 0) | (counts.decode_relaxed > 0)]
+    bad = counts[counts.decode_failed > 0]
     if bad.empty:
-        lines += ["", "No cell had a failed or relaxed decode."]
+        lines += ["", f"No cell had a failed decode ({len(counts)} cells)."]
     else:
-        lines += ["", f"Cells with a failed or relaxed decode ({len(bad)} of {len(counts)}):", "",
+        lines += ["", f"Cells with a failed decode ({len(bad)} of {len(counts)}; every other cell had none):", "",
                   "| backbone | task | row | episodes | queries | failed | relaxed |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {r.policy} | {r.task} | {r.perturbation} | {r.episodes} | {r.queries:,} | {r.decode_failed:,} | {r.decode_relaxed:,} |" for r in bad.itertuples()]
     return lines

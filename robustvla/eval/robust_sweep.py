@@ -63,12 +63,17 @@ def _name_and_level(spec: str) -> tuple[str, float]:
     return name, float(level) if level else float("nan")
 
 
+DECODE_COLUMNS = ("queries", "decode_failed", "decode_relaxed")  # a token head's counters (robustvla.eval.sweep.labelled_episode_rows)
+
+
 def robust_sweep_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
-    """One row per stored episode of the sweep (:data:`ROBUST_SWEEP_EPISODE_COLUMNS`):
-    ``policy`` is the label, ``perturbation`` the name (``clean`` at level 0)."""
+    """One row per stored episode of the sweep (:data:`ROBUST_SWEEP_EPISODE_COLUMNS`, then
+    :data:`DECODE_COLUMNS` when a token head's episodes carry them): ``policy`` is the label,
+    ``perturbation`` the name (``clean`` at level 0)."""
     rows = labelled_episode_rows(root, cfg, labels)
     names, levels = zip(*map(_name_and_level, rows.perturbation)) if len(rows) else ((), ())
-    return rows.assign(perturbation=list(names), level=list(levels))[list(ROBUST_SWEEP_EPISODE_COLUMNS)]
+    decode = [c for c in DECODE_COLUMNS if "decode_failed" in rows and rows.decode_failed.notna().any()]
+    return rows.assign(perturbation=list(names), level=list(levels))[[*ROBUST_SWEEP_EPISODE_COLUMNS, *decode]]
 
 
 def _with_clean(eps: pd.DataFrame, perturbation: str) -> pd.DataFrame:
@@ -255,5 +260,5 @@ def robust_sweep_markdown(gains: pd.DataFrame, tests: pd.DataFrame, profile, com
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["PAPER_GAINS", "ROBUST_SWEEP_COLUMNS", "ROBUST_SWEEP_EPISODE_COLUMNS", "interaction_power", "interaction_test", "paired_gains", "paper_gain_curve",
+__all__ = ["DECODE_COLUMNS", "PAPER_GAINS", "ROBUST_SWEEP_COLUMNS", "ROBUST_SWEEP_EPISODE_COLUMNS", "interaction_power", "interaction_test", "paired_gains", "paper_gain_curve",
            "robust_sweep_config", "robust_sweep_markdown", "robust_sweep_perturbations", "robust_sweep_rows", "robust_sweep_tests"]
