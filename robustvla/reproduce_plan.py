@@ -47,6 +47,10 @@ UNTRAINED_BYOVLA = BYOVLA_PREFIX + "<untrained>"  # the plan's placeholder for B
 # expert 5.6 min, rendering 10.5 min, writing the dataset the rest; a few tests ran beside it),
 # about 9.3 episodes/min. One process on a 2-core Xeon @ 2.60 GHz took 39 min (2026-12-22).
 DEMO_EPISODES_PER_MIN = 9.0
+# The FR5 twin's demos are shorter and lighter: 100 episodes (7,254 frames) in about 3.5 min of
+# wall time, generated, rendered and written, on the same EPYC (2026-12-24, 13_fr5's build: the
+# expert 21 s, rendering 69 s), about 28 episodes/min.
+FR5_DEMO_EPISODES_PER_MIN = 28.0
 NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01_perturbations)
 # The token heads' costs as multiples of pi0's, measured side by side (benchmarks/backbone_costs.py,
 # small, 128 px, the cpu visuals, one thread, random-init weights, on a 2-core AMD EPYC):
@@ -75,6 +79,7 @@ class Item:
     what: str
     found: str
     demos: int = 0  # demonstration episodes still to generate
+    demos_per_min: float = DEMO_EPISODES_PER_MIN  # their rate (the FR5 twin's: FR5_DEMO_EPISODES_PER_MIN)
     steps: int = 0  # training steps still to run
     steps_per_s: float = TRAIN_STEPS_PER_S
     episodes: int = 0  # evaluation episodes still to run (BYOVLA's among them)
@@ -86,7 +91,7 @@ class Item:
     @property
     def hours(self) -> float:
         plain = self.episodes - self.byovla_episodes
-        return (self.demos / DEMO_EPISODES_PER_MIN + self.steps / self.steps_per_s / 60
+        return (self.demos / self.demos_per_min + self.steps / self.steps_per_s / 60
                 + self.episode_cost * (plain / self.episodes_per_min + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN) + self.minutes) / 60
 
 
@@ -328,7 +333,7 @@ def _fr5_items(prof: Profile, runs: list) -> list[Item]:
     cfg = pipeline.fr5_demo_config(prof)
     path = pipeline.fr5_demos_path(prof)
     done = (path / MANIFEST).exists()
-    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks))]
+    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=FR5_DEMO_EPISODES_PER_MIN)]
     base_item, base = _train_item("FR5 pi0 from scratch", pipeline.train_args(prof, path), runs)
     items.append(base_item)
     specs = []
@@ -352,7 +357,7 @@ def _fr5_scaling_items(prof: Profile, runs: list) -> list[Item]:
         cfg = pipeline.fr5_scaling_demo_config(prof, n)
         path = pipeline.fr5_scaling_demos_path(prof, n)
         done = (path / MANIFEST).exists()
-        items.append(Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks)))
+        items.append(Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=FR5_DEMO_EPISODES_PER_MIN))
         base_item, base = _train_item(f"FR5 pi0 from scratch on {n} demos", pipeline.train_args(prof, path), runs)
         items.append(base_item)
         for col, method in SCALING_METHODS.items():
@@ -426,7 +431,7 @@ def format_plan(plans: list[NotebookPlan], profile: str) -> str:
         f"\ntotal: {sum(i.demos for i in items):,} demo episodes, {sum(i.steps for i in items):,} training steps and "
         f"{sum(i.episodes for i in items):,} evaluation episodes to compute, {_duration(sum(i.hours for i in items))} on this machine"
         f"\n(rates measured at profile cpu on 2 cores: {EVAL_EPISODES_PER_MIN:g} evaluation episodes/min with 2 workers, {TRAIN_STEPS_PER_S:g} baseline "
-        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min, "
+        f"and {ROBUST_TRAIN_STEPS_PER_S:g} robust training steps/s, {DEMO_EPISODES_PER_MIN:g} demo episodes/min (the FR5 twin's {FR5_DEMO_EPISODES_PER_MIN:g}), "
         f"{BYOVLA_EPISODES_PER_MIN:g} BYOVLA episodes/min (its probe), {FULL_SCENE_EPISODES_PER_MIN:g} full-scene episodes/min; "
         f"pi0-FAST and OpenVLA-style at {BACKBONE_TRAIN_STEP_COST['pi0_fast']:g}x and {BACKBONE_TRAIN_STEP_COST['openvla']:g}x a pi0 baseline step, "
         f"{BACKBONE_EPISODE_COST['pi0_fast']:g}x and {BACKBONE_EPISODE_COST['openvla']:g}x a pi0 episode; "
