@@ -72,7 +72,7 @@ def robust_sweep_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.Data
     ``perturbation`` the name (``clean`` at level 0)."""
     rows = labelled_episode_rows(root, cfg, labels)
     names, levels = zip(*map(_name_and_level, rows.perturbation)) if len(rows) else ((), ())
-    decode = [c for c in DECODE_COLUMNS if "decode_failed" in rows and rows.decode_failed.notna().any()]
+    decode = list(DECODE_COLUMNS) if rows.decode_failed.notna().any() else []
     return rows.assign(perturbation=list(names), level=list(levels))[[*ROBUST_SWEEP_EPISODE_COLUMNS, *decode]]
 
 
