@@ -273,7 +273,7 @@ def test_the_report_tests_whether_pi0s_lead_over_pi0_fast_widens_with_the_level(
     summary = pd.DataFrame(columns=["policy", "comparable"])
     text = backbones_markdown(summary, {}, paired_gains(sweep, "pi0-FAST", "pi0", paper=None), None, {}, None, trend.reset_index())
     assert "| action/gaussian | 600 | 3 |" in text and "the gap widens with the level, as in the paper" in text
-    assert "no trend 600 pairs can tell from zero" in text
+    assert "no trend these 600 pairs can tell from zero" in text
 
 
 def test_a_level_sweeps_decodes_are_counted_per_level_cell():

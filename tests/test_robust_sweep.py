@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from robustvla.eval.robust_sweep import interaction_power, interaction_test, paired_gains, paper_gain_curve, robust_sweep_config
+from robustvla.eval.robust_sweep import interaction_power, interaction_test, paired_gains, paper_gain_curve, robust_sweep_config, trend_verdict
 
 
 def _episodes(rate, levels=(0.0, 0.02, 0.05), pairs=200, seed=0, perturbation="action/gaussian"):
@@ -54,6 +54,20 @@ def test_the_trend_test_says_why_it_cannot_fit():
     assert interaction_test(one_level, "action/gaussian")["note"] == "fewer than two levels"
 
 
+def test_the_trend_verdict_reads_direction_significance_and_a_thin_design():
+    from types import SimpleNamespace as Row
+
+    def read(**kw):
+        return trend_verdict(Row(**{"pairs": 80, "note": "", **kw}), "the gain grows", "the gain shrinks")
+
+    assert read(coef=1.5, p_value=0.01) == "the gain grows with the level, as in the paper"
+    assert read(coef=-1.5, p_value=0.01) == "the gain shrinks with the level: against the paper"
+    assert read(coef=1.5, p_value=0.3) == "no trend these 80 pairs can tell from zero"  # no power column: nothing said about the design
+    assert read(coef=1.5, p_value=0.3, power=0.4).endswith("(a thin design: power under 80%)")
+    assert not read(coef=1.5, p_value=0.3, power=0.9).endswith("80%)")
+    assert read(coef=np.nan, p_value=np.nan, note="fewer than two levels") == "not testable: fewer than two levels"
+
+
 def test_power_is_near_alpha_without_an_effect_and_grows_with_pairs():
     rates = {0.0: 0.8, 0.02: 0.6, 0.05: 0.4}
     none = interaction_power(rates, dict.fromkeys(rates, 0.0), 100, sims=200, seed=3)
@@ -61,3 +75,4 @@ def test_power_is_near_alpha_without_an_effect_and_grows_with_pairs():
     gains = dict(zip(rates, paper_gain_curve("observation/gaussian", [0.0, 0.2, 0.35])))
     small, large = (interaction_power(rates, gains, n, sims=100, seed=4)["power"] for n in (10, 200))
     assert large > small and large > 0.8
+

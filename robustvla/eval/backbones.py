@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from robustvla.eval.robust_sweep import robust_sweep_config
+from robustvla.eval.robust_sweep import interaction_test, robust_sweep_config, trend_verdict
 from robustvla.eval.stats import wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows
 from robustvla.perturbations import MODALITIES
@@ -157,8 +157,6 @@ def fast_trend_tests(sweep: pd.DataFrame) -> pd.DataFrame:
     """Per perturbation of the level sweep: does pi0's lead over pi0-FAST grow with the level?
     :func:`robustvla.eval.robust_sweep.interaction_test` with pi0-FAST as the control and pi0 as
     the treated policy (``coef`` > 0: the gap widens, as the paper's appendix finds)."""
-    from robustvla.eval.robust_sweep import interaction_test
-
     names = [p for p in dict.fromkeys(sweep.perturbation) if p != "clean"]
     return pd.DataFrame([interaction_test(sweep, name, control="pi0-FAST", treated="pi0") for name in names])
 
@@ -200,14 +198,8 @@ def backbones_markdown(summary: pd.DataFrame, versus: dict[str, pd.DataFrame], f
                   "The episode-level logistic model of `07_robust_sweep` (`success ~ pi0 + level + pi0 x level + task`, clean as level 0, "
                   "the interaction by the likelihood ratio; episodes taken as independent). The paper's claim is a positive `pi0 x level`.", "",
                   "| perturbation | pairs | levels | pi0 x level | p | verdict |", "|---|---|---|---|---|---|"]
-        for r in fast_trend.itertuples():
-            if not np.isfinite(r.p_value):
-                verdict = f"not testable: {r.note}"
-            elif r.p_value < 0.05:
-                verdict = "the gap widens with the level, as in the paper" if r.coef > 0 else "the gap narrows with the level: against the paper"
-            else:
-                verdict = f"no trend {r.pairs} pairs can tell from zero"
-            lines.append(f"| {r.perturbation} | {r.pairs} | {r.levels} | {r.coef:+.2f} | {r.p_value:.3g} | {verdict} |")
+        lines += [f"| {r.perturbation} | {r.pairs} | {r.levels} | {r.coef:+.2f} | {r.p_value:.3g} | {trend_verdict(r, 'the gap widens', 'the gap narrows')} |"
+                  for r in fast_trend.itertuples()]
     if speed:
         lines += ["", "## Inference cost, measured side by side (one torch thread, the same observations)", "",
                   "| backbone | s/query median [q25, q75] | policy s/episode median |", "|---|---|---|"]

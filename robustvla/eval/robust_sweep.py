@@ -224,6 +224,18 @@ def robust_sweep_tests(eps: pd.DataFrame, control: str = ROBUST_SWEEP_COLUMNS[0]
     return pd.DataFrame(rows)
 
 
+def trend_verdict(test, widens: str, narrows: str) -> str:
+    """The reading of one :func:`interaction_test` row (a ``power`` column, when present, flags a
+    thin design): ``widens`` / ``narrows`` name the contrast's growth and shrinkage with the level;
+    the paper claims growth."""
+    if not np.isfinite(test.p_value):
+        return f"not testable: {test.note}"
+    if test.p_value < 0.05:
+        return f"{widens} with the level, as in the paper" if test.coef > 0 else f"{narrows} with the level: against the paper"
+    thin = np.isfinite(getattr(test, "power", np.nan)) and test.power < 0.8
+    return f"no trend these {test.pairs} pairs can tell from zero" + (" (a thin design: power under 80%)" if thin else "")
+
+
 def robust_sweep_markdown(gains: pd.DataFrame, tests: pd.DataFrame, profile, command: str, machine: str, control: str = ROBUST_SWEEP_COLUMNS[0], treated: str = ROBUST_SWEEP_COLUMNS[1]) -> str:
     """The report: per level the two rates and the paired gain, then the trend test and its power."""
     prof = get_profile(profile)
@@ -249,16 +261,9 @@ def robust_sweep_markdown(gains: pd.DataFrame, tests: pd.DataFrame, profile, com
               "| perturbation | pairs | levels | robust x level | p | power for the paper's effect | verdict |", "|---|---|---|---|---|---|---|"]
     for r in tests.itertuples():
         power = f"{100 * r.power:.0f}% (+-{100 * r.power_se:.0f}, {r.power_pairs_per_level} pairs per level)" if np.isfinite(getattr(r, "power", np.nan)) else "n/a"
-        if not np.isfinite(r.p_value):
-            verdict = f"not testable: {r.note}"
-        elif r.p_value < 0.05:
-            verdict = "the gain grows with the level, as in the paper" if r.coef > 0 else "the gain shrinks with the level: against the paper"
-        else:
-            low = np.isfinite(getattr(r, "power", np.nan)) and r.power < 0.8
-            verdict = "no trend these episodes can tell from zero" + (" (a thin design: power under 80%)" if low else "")
-        lines.append(f"| {r.perturbation} | {r.pairs} | {r.levels} | {r.coef:+.2f} | {r.p_value:.3g} | {power} | {verdict} |")
+        lines.append(f"| {r.perturbation} | {r.pairs} | {r.levels} | {r.coef:+.2f} | {r.p_value:.3g} | {power} | {trend_verdict(r, 'the gain grows', 'the gain shrinks')} |")
     return "\n".join(lines) + "\n"
 
 
 __all__ = ["DECODE_COLUMNS", "PAPER_GAINS", "ROBUST_SWEEP_COLUMNS", "ROBUST_SWEEP_EPISODE_COLUMNS", "interaction_power", "interaction_test", "paired_gains", "paper_gain_curve",
-           "robust_sweep_config", "robust_sweep_markdown", "robust_sweep_perturbations", "robust_sweep_rows", "robust_sweep_tests"]
+           "robust_sweep_config", "robust_sweep_markdown", "robust_sweep_perturbations", "robust_sweep_rows", "robust_sweep_tests", "trend_verdict"]
