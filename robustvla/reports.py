@@ -142,9 +142,9 @@ def _rebuild_noise_sweep(out_dir: Path, prof: Profile) -> list[Path]:
     if not csv.exists():
         return []
     if not (out_dir / NOISE_SWEEP_RUN).exists():  # a sweep committed before its report existed: the figure only
-        return [write_noise_sweep_figure(pd.read_csv(csv), out_dir, prof)]
+        return [write_noise_sweep_figure(read_committed_csv(csv), out_dir, prof)]
     return _rebuild_episodes(out_dir, prof, NOISE_SWEEP_EPISODES_CSV, NOISE_SWEEP_RUN,
-                             lambda episodes, d, p, made: write_noise_sweep_report(pd.read_csv(csv), episodes, d, p, made))
+                             lambda episodes, d, p, made: write_noise_sweep_report(read_committed_csv(csv), episodes, d, p, made))
 
 
 def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
@@ -160,7 +160,7 @@ def _rebuild_training_dynamics(out_dir: Path, prof: Profile) -> list[Path]:
     for key in [*order, *(k for k in csvs if k not in order)]:
         src = sources.get(key, {})
         if key in csvs:
-            h = pd.read_csv(csvs[key], index_col=0)
+            h = read_committed_csv(csvs[key], index_col=0)
         elif src.get("bundle") and (out_dir / src["bundle"]).is_dir():
             h = bundle_history(out_dir / src["bundle"])[src["columns"]]
             h.attrs["bundle"] = out_dir / src["bundle"]
@@ -211,9 +211,19 @@ def _append_cost(md: Path, made: dict) -> None:
         md.write_text(md.read_text().rstrip("\n") + "\n" + "\n".join(lines) + "\n")
 
 
+def read_committed_csv(path: Path, **kwargs) -> pd.DataFrame:
+    """A report's committed table, its floats read back exactly (pandas' default parser can move
+    the last digit, and a rebuild that saved the table again would then rewrite committed data)."""
+    return pd.read_csv(path, float_precision="round_trip", **kwargs)
+
+
 def _save_episodes(out_dir: Path, episodes: pd.DataFrame, made: dict, csv: str, run: str, sort_keys: bool = True) -> None:
-    """A report's data: one row per episode (``csv``) and how it was made (``run``, JSON)."""
-    episodes.to_csv(out_dir / csv, index=False)
+    """A report's data: one row per episode (``csv``) and how it was made (``run``, JSON). A token
+    head's counters are written as integers, empty where a policy has none, so that a rebuild
+    (which reads them back as floats) writes the same bytes."""
+    from robustvla.eval.robust_sweep import DECODE_COLUMNS
+
+    episodes.astype({c: "Int64" for c in DECODE_COLUMNS if c in episodes}).to_csv(out_dir / csv, index=False)
     (out_dir / run).write_text(json.dumps(made, indent=1, sort_keys=sort_keys) + "\n")
 
 
@@ -221,7 +231,7 @@ def _rebuild_episodes(out_dir: Path, prof: Profile, csv: str, run: str, write) -
     """``write(episodes, out_dir, prof, made)`` from the committed ``csv`` and ``run``; [] without them."""
     if not (out_dir / csv).exists() or not (out_dir / run).exists():
         return []
-    return write(pd.read_csv(out_dir / csv), out_dir, prof, json.loads((out_dir / run).read_text()))
+    return write(read_committed_csv(out_dir / csv), out_dir, prof, json.loads((out_dir / run).read_text()))
 
 
 def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
@@ -284,7 +294,7 @@ def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str 
 
     prof = get_profile(profile)
     out_dir = Path(out_dir)
-    losses = pd.read_csv(out_dir / EPS_LOSSES) if losses is None else losses
+    losses = read_committed_csv(out_dir / EPS_LOSSES) if losses is None else losses
     _save_episodes(out_dir, episodes, made, EPS_CSV, EPS_RUN)
     losses.to_csv(out_dir / EPS_LOSSES, index=False)
     success = eps_success_table(episodes)
@@ -320,7 +330,7 @@ def write_backbones_report(episodes: pd.DataFrame, out_dir: Path, profile: str |
 
     prof = get_profile(profile)
     out_dir = Path(out_dir)
-    sweep = pd.read_csv(out_dir / BACKBONES_SWEEP_CSV) if sweep is None and (out_dir / BACKBONES_SWEEP_CSV).exists() else sweep
+    sweep = read_committed_csv(out_dir / BACKBONES_SWEEP_CSV) if sweep is None and (out_dir / BACKBONES_SWEEP_CSV).exists() else sweep
     speed = json.loads((out_dir / BACKBONES_SPEED).read_text()) if speed is None and (out_dir / BACKBONES_SPEED).exists() else speed
     _save_episodes(out_dir, episodes, made, BACKBONES_CSV, BACKBONES_RUN)
     if sweep is not None:

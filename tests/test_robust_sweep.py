@@ -76,3 +76,17 @@ def test_power_is_near_alpha_without_an_effect_and_grows_with_pairs():
     small, large = (interaction_power(rates, gains, n, sims=100, seed=4)["power"] for n in (10, 200))
     assert large > small and large > 0.8
 
+
+def test_a_rebuild_from_committed_data_writes_the_same_bytes(tmp_path):
+    from robustvla.reports import rebuild_from_committed, write_robust_sweep_report
+
+    eps = _episodes(lambda who, lv: 0.6, levels=(0.0, 0.05), pairs=20)
+    eps["seconds"] = 3.8832321057798254  # pandas' default parser reads this back as ...826
+    eps["decode_failed"] = np.where(eps.policy == "RobustVLA", 0.0, np.nan)  # a token head's counter, none for the other policy
+    out = tmp_path / "smoke"
+    out.mkdir()
+    write_robust_sweep_report(eps, out, "smoke", {"command": "test", "machine": "here", "control": "pi0", "treated": "RobustVLA"})
+    committed = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert b"3.8832321057798254" in committed["robust_sweep_episodes.csv"] and b",0," in committed["robust_sweep_episodes.csv"]
+    rebuild_from_committed("smoke", ["07_robust_sweep"], reports_dir=tmp_path, log=lambda _: None)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.suffix != ".png"} == {k: v for k, v in committed.items() if not k.endswith(".png")}
