@@ -54,6 +54,16 @@ def _check_perturbations(out, prof):
     assert len(rows) == len(prof.tasks) * 4  # each task's instruction and its 3 instruction perturbations
 
 
+def _rebuild(prof, notebook, out):
+    """What ``reproduce --from-committed`` does, and the committed data (tables, json) it rests on
+    left byte-identical: a rebuild is a fixed point of its data."""
+    from robustvla.reports import rebuild_from_committed
+
+    data = {p: p.read_bytes() for p in out.iterdir() if p.suffix in (".csv", ".json")}
+    rebuild_from_committed(prof, [notebook], reports_dir=out.parent, log=lambda _: None)
+    assert {p: p.read_bytes() for p in data} == data, [p.name for p in data if p.read_bytes() != data[p]]
+
+
 def _check_noise_sweep(out, prof):
     df = pd.read_csv(out / "fig3a_noise_sweep.csv")
     per_policy = len(prof.tasks) * (1 + len(prof.sweep_perturbations) * len(prof.levels))  # clean + each perturbation at each level
@@ -65,9 +75,7 @@ def _check_noise_sweep(out, prof):
     report = (out / "noise_sweep.md").read_text()
     assert all(f"## {name} (" in report for name in prof.sweep_perturbations) and "## Drop from clean at the strongest level" in report
     assert f"## Cost of this run\n\n- Evaluation: {len(eps):,} new episodes" in report  # a fresh store: every episode is this run's
-    from robustvla.reports import rebuild_from_committed
-
-    rebuild_from_committed(prof, ["02_noise_sweep"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "02_noise_sweep", out)
     assert (out / "noise_sweep.md").read_text() == report
 
 
@@ -119,8 +127,6 @@ def _check_table1(out, prof):
 
 
 def _check_mixed(out, prof):
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "mixed_episodes.csv")
     assert set(eps.policy) == {"pi0", "RobustVLA", "BYOVLA"} and len(eps) == 3 * len(prof.tasks) * prof.mixed_episodes
     from robustvla.perturbations import INPUT_SIDE, OUTPUT_SIDE
@@ -131,13 +137,11 @@ def _check_mixed(out, prof):
     report = (out / "mixed.md").read_text()
     assert "| RobustVLA |" in report and "| BYOVLA |" in report and "paired t-test" in report and "a thin result" in report
     assert (out / "fig4c_mixed.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["08_mixed"], reports_dir=out.parent, log=lambda _: None)  # what reproduce --from-committed does
+    _rebuild(prof, "08_mixed", out)  # what reproduce --from-committed does
     assert (out / "mixed.md").read_text() == report
 
 
 def _check_robust_sweep(out, prof):
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "robust_sweep_episodes.csv")
     grid = dict(prof.robust_sweep_levels)
     cells = 1 + sum(len(v) for v in grid.values())  # clean + every (perturbation, level)
@@ -147,13 +151,12 @@ def _check_robust_sweep(out, prof):
     report = (out / "robust_sweep.md").read_text()
     assert "robust x level" in report and "power" in report and "| action/gaussian | 5% |" in report
     assert (out / "fig_robust_sweep.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["07_robust_sweep"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "07_robust_sweep", out)
     assert (out / "robust_sweep.md").read_text() == report
 
 
 def _check_action_eps(out, prof):
     from robustvla.eval.action_eps import EPS_ROWS, eps_model_kwargs
-    from robustvla.reports import rebuild_from_committed
 
     eps = pd.read_csv(out / "action_eps_episodes.csv")
     models = list(eps_model_kwargs(prof))
@@ -171,14 +174,12 @@ def _check_action_eps(out, prof):
     else:  # smoke models often all fail: r is undefined, and the report says why
         assert "is the same for all" in report and "r is undefined" in report
     assert (out / "fig_loss_success.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["09_action_eps"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "09_action_eps", out)
     assert (out / "action_eps.md").read_text() == report
 
 
 def _check_backbones(out, prof):
     from robustvla.eval.backbones import BACKBONES
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "backbones_episodes.csv")
     assert list(dict.fromkeys(eps.policy)) == list(BACKBONES) and len(eps) == 3 * 18 * len(prof.tasks) * prof.backbone_episodes
     assert eps.groupby("policy").checkpoint.nunique().eq(1).all() and eps.checkpoint.nunique() == 3  # three trained policies
@@ -191,28 +192,24 @@ def _check_backbones(out, prof):
     assert heads.decode_failed.notna().all() and eps[eps.policy == "pi0"].decode_failed.isna().all() and (eps.queries > 0).all()
     assert "## Undecodable action sequences (token heads)" in report and "| OpenVLA-style | " in report.split("## Undecodable")[1]
     assert (out / "fig3c_backbones.png").stat().st_size > 1000 and (out / "fig_pi0_vs_fast.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["05_backbones"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "05_backbones", out)
     assert (out / "backbones.md").read_text() == report
 
 
 def _check_openvla_table(out, prof):
     from robustvla.eval.backbones import OPENVLA_COLUMNS, byovla_rows
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "openvla_table_episodes.csv")
     control, byovla, robust = OPENVLA_COLUMNS
     assert set(eps.policy) == set(OPENVLA_COLUMNS)
     assert set(eps[eps.policy == byovla].perturbation) == set(byovla_rows()) and eps[eps.policy == robust].perturbation.nunique() == 18
     report = (out / "openvla_table.md").read_text()
     assert f"## {control} against {robust}" in report and f"## {control} against {byovla}" in report and "McNemar" in report
-    rebuild_from_committed(prof, ["06_openvla_table"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "06_openvla_table", out)
     assert (out / "openvla_table.md").read_text() == report
 
 
 def _check_fr5(out, prof):
     from robustvla.eval.fr5_eval import FR5_COLUMNS, FR5_MODALITY_ROWS, fr5_row_trials
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "fr5_episodes.csv")
     assert set(eps.policy) == set(FR5_COLUMNS) and set(eps.suite) == {"fr5"} and set(eps.task) == set(prof.fr5_tasks)
     per_policy = sum(fr5_row_trials(prof.fr5_trials).values()) * len(prof.fr5_tasks)
@@ -222,14 +219,12 @@ def _check_fr5(out, prof):
     report = (out / "fr5.md").read_text()
     assert "## Per task (successes / trials)" in report and "against pi0" in report and "| instruction | RobustVLA |" in report
     assert (out / "fig5_fr5.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["13_fr5"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "13_fr5", out)
     assert (out / "fr5.md").read_text() == report
 
 
 def _check_fr5_scaling(out, prof):
     from robustvla.eval.fr5_eval import fr5_row_trials
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "fr5_scaling_episodes.csv")
     assert set(eps.task) == {prof.fr5_scaling_task} and set(eps.demos) == set(prof.fr5_scaling_demos) and set(eps.column) == {"pi0", "RobustVLA"}
     assert len(eps) == 2 * len(prof.fr5_scaling_demos) * sum(fr5_row_trials(prof.fr5_trials).values())
@@ -238,13 +233,11 @@ def _check_fr5_scaling(out, prof):
     report = (out / "fr5_scaling.md").read_text()
     assert all(f"| {n} | RobustVLA |" in report for n in prof.fr5_scaling_demos) and "## Cost of this run" in report
     assert (out / "fig6_fr5_scaling.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["14_fr5_scaling"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "14_fr5_scaling", out)
     assert (out / "fr5_scaling.md").read_text() == report
 
 
 def _check_pi0_vs_byovla(out, prof):
-    from robustvla.reports import rebuild_from_committed
-
     eps = pd.read_csv(out / "pi0_vs_byovla_episodes.csv")
     assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == 18 * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
     report = (out / "pi0_vs_byovla.md").read_text()
@@ -252,7 +245,7 @@ def _check_pi0_vs_byovla(out, prof):
     assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |")
     assert "The paper finds that BYOVLA helps on visual perturbations only" in report
     assert (out / "fig3b_pi0_vs_byovla.png").stat().st_size > 1000
-    rebuild_from_committed(prof, ["12_pi0_vs_byovla"], reports_dir=out.parent, log=lambda _: None)
+    _rebuild(prof, "12_pi0_vs_byovla", out)
     assert (out / "pi0_vs_byovla.md").read_text() == report
 
 
