@@ -338,3 +338,24 @@ def test_the_scaling_statistics_pair_each_column_with_the_control_at_its_demo_co
     assert pert.loc[(50, "RobustVLA"), "pairs"] == 4 and stats[(stats.kind == "clean") & (stats.demos == 25) & (stats.column == "RobustVLA")].trials.item() == 1
     text = scaling_markdown(stats, {"task": 0, "profile": "smoke"})
     assert "| 25 | pi0 | 25% [5, 70] (4) | 37.5% |" in text and "| 50 | RobustVLA | 100% [51, 100] (4) | 92.5% |" in text
+    assert "A floor" not in text  # pi0 succeeds in every clean trial at both counts
+
+
+def test_the_fr5_page_reads_each_policys_drop_and_warns_of_a_floor():
+    import pandas as pd
+
+    from robustvla.eval.fr5_eval import fr5_markdown, fr5_statistics
+
+    def page(clean_wins: int) -> str:
+        rows = []
+        for i in range(10):
+            for policy, row, ok in [("pi0", "clean", i < clean_wins), ("RobustVLA", "clean", i < clean_wins),
+                                    ("pi0", "action/motor_calibration", i < 1), ("RobustVLA", "action/motor_calibration", i < 2)]:
+                modality = "clean" if row == "clean" else row.split("/")[0]
+                rows.append({"policy": policy, "task": 0, "perturbation": row, "modality": modality, "index": i, "success": ok, "outcome": "success" if ok else "failure"})
+        return fr5_markdown(fr5_statistics(pd.DataFrame(rows)), {"profile": "smoke"})
+
+    low, high = page(2), page(9)
+    assert "| action | pi0 | 10% [2, 40] | -10 |" in low and "| action | RobustVLA | 20% [6, 51] | +0 |" in low  # drops from each one's own clean rate
+    assert "**A floor**: pi0 succeeds in 20% of its clean trials, below 50%" in low
+    assert "A floor" not in high and "| action | pi0 | 10% [2, 40] | -80 |" in high

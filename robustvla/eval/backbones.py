@@ -16,13 +16,12 @@ import numpy as np
 import pandas as pd
 
 from robustvla.eval.robust_sweep import interaction_test, robust_sweep_config, trend_verdict
-from robustvla.eval.stats import wilson_interval
+from robustvla.eval.stats import COMPARABLE_CLEAN, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows
 from robustvla.perturbations import MODALITIES
 from robustvla.profiles import get_profile
 
 BACKBONES = {"pi0": "pi0", "pi0-FAST": "pi0_fast", "OpenVLA-style": "openvla"}  # label -> policy type (robustvla.policies.POLICIES)
-COMPARABLE_CLEAN = 0.5  # below this clean success a backbone is not comparable
 OPENVLA_COLUMNS = ("OpenVLA-style", "BYOVLA(OpenVLA-style)", "RobustVLA(OpenVLA-style)")
 BYOVLA_ROWS_MODALITIES = ("observation", "environment")  # BYOVLA edits images: on this backbone only clean and these rows
 

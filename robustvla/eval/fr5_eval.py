@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from robustvla.eval.stats import mcnemar_exact, paired_proportion_difference, wilson_interval
+from robustvla.eval.stats import COMPARABLE_CLEAN, mcnemar_exact, paired_proportion_difference, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
@@ -121,17 +121,31 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
         for modality in dict.fromkeys(stats.modality):
             cells = [stats[(stats.task == task) & (stats.modality == modality) & (stats.policy == p)] for p in policies]
             lines.append(f"| {task}: {envs.task_instruction('fr5', int(task))} | {modality} | " + " | ".join(f"{int(c.successes.iloc[0])}/{int(c.trials.iloc[0])}" for c in cells) + " |")
-    lines += ["", f"## All tasks pooled, against {control}", "", f"| modality | policy | success [95% CI] | minus {control}, points [95% CI] | McNemar p |", "|---|---|---|---|---|"]
-    for r in stats[stats.task == "all"].itertuples():
+    pooled_all = stats[stats.task == "all"]
+    clean = dict(zip(pooled_all[pooled_all.modality == "clean"].policy, pooled_all[pooled_all.modality == "clean"].rate))
+    lines += ["", f"## All tasks pooled, against {control}", "",
+              f"| modality | policy | success [95% CI] | drop from its own clean, points | minus {control}, points [95% CI] | McNemar p |", "|---|---|---|---|---|---|"]
+    for r in pooled_all.itertuples():
         vs = "(control)" if r.policy == control else (f"{100 * r.diff:+.1f} [{100 * r.diff_low:+.0f}, {100 * r.diff_high:+.0f}]" if r.trials else "-")
         p = "" if r.policy == control or not r.trials else f"{r.mcnemar_p:.3g}"
-        lines.append(f"| {r.modality} | {r.policy} | {100 * r.rate:.0f}% [{100 * r.ci_low:.0f}, {100 * r.ci_high:.0f}] | {vs} | {p} |")
+        drop = "" if r.modality == "clean" or not r.trials else f"{100 * (r.rate - clean.get(r.policy, np.nan)):+.0f}"
+        lines.append(f"| {r.modality} | {r.policy} | {100 * r.rate:.0f}% [{100 * r.ci_low:.0f}, {100 * r.ci_high:.0f}] | {drop} | {vs} | {p} |")
     pooled = stats[(stats.task == "all") & (stats.policy != control) & (stats.trials > 0)]
     if len(pooled):
         half = 100 * float(((pooled.diff_high - pooled.diff_low) / 2).max())
         lines += ["", f"The pooled rows stand on {int(pooled.pairs.min())} to {int(pooled.pairs.max())} pairs; the widest interval of a difference is "
                   f"+-{half:.0f} points, so smaller differences cannot be told apart here."]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines + floor_note(control, clean.get(control, np.nan))) + "\n"
 
 
-__all__ = ["FR5_COLUMNS", "FR5_MODALITY_ROWS", "fr5_configs", "fr5_markdown", "fr5_policies", "fr5_row_trials", "fr5_rows", "fr5_statistics"]
+def floor_note(control: str, clean_rate: float, where: str = "") -> list[str]:
+    """The report's warning when ``control``'s clean success is below :data:`COMPARABLE_CLEAN`: a
+    floor, where a perturbation has little success to take away; [] otherwise."""
+    if not np.isfinite(clean_rate) or clean_rate >= COMPARABLE_CLEAN:
+        return []
+    return ["", f"**A floor{where}**: {control} succeeds in {100 * clean_rate:.0f}% of its clean trials, below {100 * COMPARABLE_CLEAN:.0f}%. A perturbation has "
+            "little success to take away from it, so the rows above say little about robustness: read each policy's drop from its own clean rate, "
+            "and the differences between policies as differences in clean skill as much as in robustness."]
+
+
+__all__ = ["FR5_COLUMNS", "FR5_MODALITY_ROWS", "floor_note", "fr5_configs", "fr5_markdown", "fr5_policies", "fr5_row_trials", "fr5_rows", "fr5_statistics"]

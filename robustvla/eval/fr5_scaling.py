@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import pandas as pd
 
-from robustvla.eval.fr5_eval import fr5_configs, fr5_rows, rate_against
+from robustvla.eval.fr5_eval import floor_note, fr5_configs, fr5_rows, rate_against
 from robustvla.profiles import get_profile
 
 SCALING_COLUMNS = ("pi0", "RobustVLA")  # the first is the control
@@ -88,6 +88,8 @@ def scaling_markdown(stats: pd.DataFrame, made: dict, control: str = SCALING_COL
         p = "" if col == control or not pert.trials else f"{pert.mcnemar_p:.3g}"
         lines.append(f"| {n} | {col} | {100 * pert.rate:.0f}% [{100 * pert.ci_low:.0f}, {100 * pert.ci_high:.0f}] ({int(pert.trials)}) | "
                      f"{f'{100 * paper:.1f}%' if paper is not None else '-'} | {100 * clean.rate:.0f}% [{100 * clean.ci_low:.0f}, {100 * clean.ci_high:.0f}] ({int(clean.trials)}) | {vs} | {p} |")
+    for n, grp in stats[(stats.column == control) & (stats.kind == "clean")].groupby("demos"):
+        lines += floor_note(control, float(grp.rate.iloc[0]), f" at {n} demos")
     return "\n".join(lines) + "\n"
 
 

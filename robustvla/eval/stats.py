@@ -7,6 +7,9 @@ import math
 import numpy as np
 
 Z95 = 1.959963984540054
+#: below this clean success a policy has little success for a perturbation to take away (a floor):
+#: its perturbed rows are read as the drop from its own clean rate, not against another policy's
+COMPARABLE_CLEAN = 0.5
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
