@@ -122,7 +122,7 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
             cells = [stats[(stats.task == task) & (stats.modality == modality) & (stats.policy == p)] for p in policies]
             lines.append(f"| {task}: {envs.task_instruction('fr5', int(task))} | {modality} | " + " | ".join(f"{int(c.successes.iloc[0])}/{int(c.trials.iloc[0])}" for c in cells) + " |")
     pooled_all = stats[stats.task == "all"]
-    clean = dict(zip(pooled_all[pooled_all.modality == "clean"].policy, pooled_all[pooled_all.modality == "clean"].rate))
+    clean = pooled_all[pooled_all.modality == "clean"].set_index("policy").rate.to_dict()
     lines += ["", f"## All tasks pooled, against {control}", "",
               f"| modality | policy | success [95% CI] | drop from its own clean, points | minus {control}, points [95% CI] | McNemar p |", "|---|---|---|---|---|---|"]
     for r in pooled_all.itertuples():
@@ -130,7 +130,7 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
         p = "" if r.policy == control or not r.trials else f"{r.mcnemar_p:.3g}"
         drop = "" if r.modality == "clean" or not r.trials else f"{100 * (r.rate - clean.get(r.policy, np.nan)):+.0f}"
         lines.append(f"| {r.modality} | {r.policy} | {100 * r.rate:.0f}% [{100 * r.ci_low:.0f}, {100 * r.ci_high:.0f}] | {drop} | {vs} | {p} |")
-    pooled = stats[(stats.task == "all") & (stats.policy != control) & (stats.trials > 0)]
+    pooled = pooled_all[(pooled_all.policy != control) & (pooled_all.trials > 0)]
     if len(pooled):
         half = 100 * float(((pooled.diff_high - pooled.diff_low) / 2).max())
         lines += ["", f"The pooled rows stand on {int(pooled.pairs.min())} to {int(pooled.pairs.max())} pairs; the widest interval of a difference is "
