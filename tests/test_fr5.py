@@ -359,3 +359,4 @@ def test_the_fr5_page_reads_each_policys_drop_and_warns_of_a_floor():
     assert "| action | pi0 | 10% [2, 40] | -10 |" in low and "| action | RobustVLA | 20% [6, 51] | +0 |" in low  # drops from each one's own clean rate
     assert "**A floor**: pi0 succeeds in 20% of its clean trials, below 50%" in low
     assert "A floor" not in high and "| action | pi0 | 10% [2, 40] | -80 |" in high
+    assert "change from its own clean, points" in low and "The pooled rows stand on 10 pairs each;" in low

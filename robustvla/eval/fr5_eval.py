@@ -124,7 +124,7 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
     pooled_all = stats[stats.task == "all"]
     clean = pooled_all[pooled_all.modality == "clean"].set_index("policy").rate.to_dict()
     lines += ["", f"## All tasks pooled, against {control}", "",
-              f"| modality | policy | success [95% CI] | drop from its own clean, points | minus {control}, points [95% CI] | McNemar p |", "|---|---|---|---|---|---|"]
+              f"| modality | policy | success [95% CI] | change from its own clean, points | minus {control}, points [95% CI] | McNemar p |", "|---|---|---|---|---|---|"]
     for r in pooled_all.itertuples():
         vs = "(control)" if r.policy == control else (f"{100 * r.diff:+.1f} [{100 * r.diff_low:+.0f}, {100 * r.diff_high:+.0f}]" if r.trials else "-")
         p = "" if r.policy == control or not r.trials else f"{r.mcnemar_p:.3g}"
@@ -133,7 +133,8 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
     pooled = pooled_all[(pooled_all.policy != control) & (pooled_all.trials > 0)]
     if len(pooled):
         half = 100 * float(((pooled.diff_high - pooled.diff_low) / 2).max())
-        lines += ["", f"The pooled rows stand on {int(pooled.pairs.min())} to {int(pooled.pairs.max())} pairs; the widest interval of a difference is "
+        lo, hi = int(pooled.pairs.min()), int(pooled.pairs.max())
+        lines += ["", f"The pooled rows stand on {f'{lo} pairs each' if lo == hi else f'{lo} to {hi} pairs'}; the widest interval of a difference is "
                   f"+-{half:.0f} points, so smaller differences cannot be told apart here."]
     return "\n".join(lines + floor_note(control, clean.get(control, np.nan))) + "\n"
 
@@ -144,7 +145,7 @@ def floor_note(control: str, clean_rate: float, where: str = "") -> list[str]:
     if not np.isfinite(clean_rate) or clean_rate >= COMPARABLE_CLEAN:
         return []
     return ["", f"**A floor{where}**: {control} succeeds in {100 * clean_rate:.0f}% of its clean trials, below {100 * COMPARABLE_CLEAN:.0f}%. A perturbation has "
-            "little success to take away from it, so the rows above say little about robustness: read each policy's drop from its own clean rate, "
+            "little success to take away from it, so the rows above say little about robustness: read each policy's change from its own clean rate, "
             "and the differences between policies as differences in clean skill as much as in robustness."]
 
 
