@@ -17,7 +17,11 @@ def test_new_episodes_are_those_written_after_the_run_started():
     assert cost["new_by_machine"] == {"A": {"episodes": 1, "compute_minutes": 2.0}, "B": {"episodes": 1, "compute_minutes": 0.5}}
     text = "\n".join(cost_markdown(cost))
     assert "- Evaluation: 2 new episodes (1 on A (2.0 min of policy and env time); 1 on B (0.5 min of policy and env time)); 2 of the report's 4 were reused" in text
+    assert cost["all_by_machine"] == {"A": {"episodes": 2, "compute_minutes": 3.0}, "B": {"episodes": 1, "compute_minutes": 0.5}, "not recorded": {"episodes": 1, "compute_minutes": 1.6}}
+    assert "- All 4 episodes the report rests on, whenever and wherever computed: 2 on A (3.0 min of policy and env time); 1 on B" in text
     assert "- Training: none (no learned policy)." in text and cost_markdown(None) == []
+    older_record = {k: v for k, v in cost.items() if k != "all_by_machine"}  # a committed run record from before the field: its page is unchanged
+    assert "- All 4 episodes" not in "\n".join(cost_markdown(older_record))
     old = eps.drop(columns=["finished_at"])  # records older than the field: nothing counts as new
     assert run_costs(old, since=0.0, now=60.0)["new_episodes"] == 0
 

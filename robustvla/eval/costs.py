@@ -47,16 +47,26 @@ def training_costs(policies: dict[str, str], since: float) -> list[dict]:
 def run_costs(episodes: pd.DataFrame, since: float, policies: dict[str, str] | None = None, now: float | None = None) -> dict:
     """The cost record of a run that started at ``since`` (UNIX s) and rests on ``episodes`` (rows
     with :data:`COST_EPISODE_COLUMNS`): episodes in all and new (written at or after ``since``),
-    the new ones' compute minutes (policy + env, summed over workers) by machine, the run's wall
-    minutes, and :func:`training_costs` of ``policies``. JSON-ready."""
+    the new ones' compute minutes (policy + env, summed over workers) by machine and those of all of
+    them (a report computed over several runs, or on several machines, has its whole cost there),
+    the run's wall minutes, and :func:`training_costs` of ``policies``. JSON-ready."""
     now = time.time() if now is None else now
     finished = pd.to_numeric(episodes["finished_at"], errors="coerce") if "finished_at" in episodes else pd.Series(float("nan"), index=episodes.index)
     new = episodes[finished >= since]
-    seconds = pd.to_numeric(new["seconds"], errors="coerce").fillna(0.0) if "seconds" in new else pd.Series(0.0, index=new.index)
-    machines = new["machine"].fillna("not recorded") if "machine" in new else pd.Series("not recorded", index=new.index)
-    by_machine = {m: {"episodes": int((machines == m).sum()), "compute_minutes": round(float(seconds[machines == m].sum()) / 60, 1)} for m in dict.fromkeys(machines)}
-    return {"episodes": int(len(episodes)), "new_episodes": int(len(new)), "new_by_machine": by_machine, "wall_minutes": round((now - since) / 60, 1),
+    return {"episodes": int(len(episodes)), "new_episodes": int(len(new)), "new_by_machine": _compute_by_machine(new),
+            "all_by_machine": _compute_by_machine(episodes), "wall_minutes": round((now - since) / 60, 1),
             "training": training_costs(policies, since) if policies else []}
+
+
+def _compute_by_machine(episodes: pd.DataFrame) -> dict:
+    """``{machine: {"episodes", "compute_minutes"}}`` over ``episodes`` (policy + env seconds summed)."""
+    seconds = pd.to_numeric(episodes["seconds"], errors="coerce").fillna(0.0) if "seconds" in episodes else pd.Series(0.0, index=episodes.index)
+    machines = episodes["machine"].fillna("not recorded") if "machine" in episodes else pd.Series("not recorded", index=episodes.index)
+    return {m: {"episodes": int((machines == m).sum()), "compute_minutes": round(float(seconds[machines == m].sum()) / 60, 1)} for m in dict.fromkeys(machines)}
+
+
+def _machines_text(by_machine: dict) -> str:
+    return "; ".join(f"{v['episodes']:,} on {m} ({v['compute_minutes']:,} min of policy and env time)" for m, v in by_machine.items())
 
 
 def cost_markdown(cost: dict | None) -> list[str]:
@@ -65,10 +75,12 @@ def cost_markdown(cost: dict | None) -> list[str]:
         return []
     lines = ["", "## Cost of this run", ""]
     reused = cost["episodes"] - cost["new_episodes"]
-    machines = "; ".join(f"{v['episodes']:,} on {m} ({v['compute_minutes']:,} min of policy and env time)" for m, v in cost["new_by_machine"].items())
+    machines = _machines_text(cost["new_by_machine"])
     if cost["episodes"]:
         lines.append(f"- Evaluation: {cost['new_episodes']:,} new episodes{f' ({machines})' if machines else ''}; {reused:,} of the report's {cost['episodes']:,} "
                      "were reused (earlier runs, notebooks that share the cells, or the committed archive).")
+        if reused and cost.get("all_by_machine"):  # records from before this field: the line is left out
+            lines.append(f"- All {cost['episodes']:,} episodes the report rests on, whenever and wherever computed: {_machines_text(cost['all_by_machine'])}.")
     trained = [t for t in cost["training"] if t["trained_now"]]
     found = [t for t in cost["training"] if not t["trained_now"]]
     if trained:
