@@ -26,6 +26,7 @@ from robustvla.profiles import PROJECT_ROOT, Profile, get_profile
 
 HELDOUT_DEMO_SEED = 1  # base seed of the held-out demonstrations (the training demos: 0; seeds are disjoint across base seeds)
 REUSE_IMPORTED = True  # see the module docstring
+RESUME_EVERY = 250  # steps between resume points of a training run (about 5 min of a cpu robust fine-tune, 40 s of a clean one)
 _IMPORTED: set[tuple[str, str]] = set()  # (profile, tracking uri) whose committed bundles this process imported
 
 
@@ -56,7 +57,7 @@ def train_args(profile: str | Profile, dataset: str | Path, method: str = "basel
     args = TrainArgs(
         dataset=str(dataset), policy=prof.policy, size=prof.policy_size, method=method, steps=steps or prof.train_steps,
         batch_size=prof.batch_size, seed=seed, profile=prof.name, chunk_size=prof.chunk_size, n_action_steps=prof.n_action_steps,
-        checkpoint_every=max(1, min(1000, (steps or prof.train_steps) // 4)),
+        checkpoint_every=max(1, min(1000, (steps or prof.train_steps) // 4)), resume_every=RESUME_EVERY,
     )
     return dataclasses.replace(args, **changes)
 

@@ -119,6 +119,24 @@ def test_kill_and_resume_reproduces_the_uninterrupted_run(fake_path, store, tmp_
     assert mlflow.get_run(resumed.run_id).info.status == "FINISHED"
 
 
+def test_a_run_killed_between_checkpoints_resumes_from_its_last_resume_point(fake_path, store, tmp_path):
+    import mlflow
+
+    full = train(_args(fake_path, checkpoint_every=8), progress=False, out_dir=tmp_path / "full")
+    args = _args(fake_path, checkpoint_every=8, resume_every=3)
+    assert args.identity() == _args(fake_path, checkpoint_every=8).identity()  # where it resumes from keys nothing
+    train_killed_at(args, 7, tmp_path / "crashed")  # resume points at steps 3 and 6, no checkpoint yet
+    resumed = train(args, progress=False, force=True, out_dir=tmp_path / "crashed")
+    assert resumed.run_id != full.run_id and resumed.resumed_from == 6
+    assert resumed.losses == full.losses
+    w1, w2 = _weights(full.checkpoint_dir), _weights(resumed.checkpoint_dir)
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    arts = [a.path for a in mlflow.MlflowClient().list_artifacts(resumed.run_id, "checkpoints")]
+    assert arts == ["checkpoints/last", "checkpoints/step_0000008", "checkpoints/step_0000012"]  # resume points are not kept
+    again = train(args, progress=False, out_dir=tmp_path / "again")
+    assert again.reused and again.run_id in (full.run_id, resumed.run_id)  # the same run: reused, not retrained
+
+
 @dataclasses.dataclass
 class _NaNAtStep6:
     calls: int = 0

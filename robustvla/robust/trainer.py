@@ -6,7 +6,8 @@ Top to bottom: arguments (one dataclass, all logged as the run's params) -> data
 -> policy, lerobot pre/post-processors with the dataset's stats -> AdamW + warmup/cosine (lerobot's
 pi0 schedule) -> EMA of the weights -> the loop: sample a batch, random-shift it, normalise it,
 ``method.objective`` -> backward -> clip -> step -> EMA -> log; a checkpoint every
-``checkpoint_every`` steps and at the end.
+``checkpoint_every`` steps and at the end, and a resume point (``checkpoints/last`` only) every
+``resume_every`` steps between them, so that a slow fine-tune killed mid-way loses minutes.
 
 Reproducible: every random draw (batch order, shifts, flow noise and times) comes from two
 seeded generators whose states are checkpointed with the model, optimiser, scheduler and EMA, so
@@ -22,7 +23,7 @@ same step as one process on the whole batch. ``batch_size`` is the global batch.
 Checkpoint layout (MLflow artifacts of the run): ``checkpoints/step_XXXXXXX/pretrained_model``
 (EMA weights, lerobot ``save_pretrained`` layout: config.json, model.safetensors, pre/post-
 processor json + normalisation stats, train_config.json) for every checkpoint, and
-``checkpoints/last/`` = the latest ``pretrained_model`` plus ``training_state.pt``
+``checkpoints/last/`` = the latest ``pretrained_model`` (a checkpoint's or a resume point's) plus ``training_state.pt``
 (:class:`TrainState`: raw weights, optimiser, scheduler, EMA, generators, sampler position, the
 method's state, loss history).
 
@@ -110,7 +111,8 @@ class TrainArgs:
     ema_decay: float = 0.999  # EMA of weights, warmed up as min(decay, (1+k)/(10+k))
     shift_px: int | None = None  # random-shift pad in pixels; None: resolution // 16 (4 px at 64 px)
     # bookkeeping
-    checkpoint_every: int = 1000  # steps between checkpoints (and resume points)
+    checkpoint_every: int = 1000  # steps between checkpoints (each kept as checkpoints/step_XXXXXXX, and a resume point)
+    resume_every: int | None = None  # steps between extra resume points (checkpoints/last only); None: checkpoints only. Not part of the run's identity
     log_every: int = 10  # steps between MLflow metric writes
     arm_gap_every: int = ARM_GAP_EVERY  # methods over input arms: log every arm's loss gap every N steps (0: never)
     run_name: str | None = None  # MLflow run name (not part of the run's identity)
@@ -120,6 +122,7 @@ class TrainArgs:
         default, so those runs keep their keys."""
         d = dataclasses.asdict(self)
         d.pop("run_name")
+        d.pop("resume_every")  # where a killed run resumes from changes nothing it computes
         if d["init_from"] is None:  # runs from scratch keep the params they had before fine-tuning existed
             d.pop("init_from")
         if d["arm_gap_every"] == ARM_GAP_EVERY:
@@ -674,11 +677,12 @@ def train(
             if callback is not None:
                 callback(step, metrics)
 
-            # -- checkpoint
-            if step % args.checkpoint_every == 0 or step == args.steps:
+            # -- checkpoint (kept), or only a resume point (checkpoints/last)
+            kept = step % args.checkpoint_every == 0 or step == args.steps
+            if kept or (args.resume_every and step % args.resume_every == 0):
                 log.flush()
                 if procs.main:
-                    _save_checkpoint(work, state, args, preprocessor, postprocessor)
+                    _save_checkpoint(work, state, args, preprocessor, postprocessor, kept=kept)
                 accelerator.wait_for_everyone()
                 last_good = step
                 log.restart_clock()
@@ -716,8 +720,9 @@ def _log_loss_curve(losses: list[float]) -> None:
         mlflow.log_artifact(str(path))
 
 
-def _save_checkpoint(work: Path, state: TrainState, args: TrainArgs, pre, post) -> None:
-    """Write ``checkpoints/step_XXXXXXX/pretrained_model`` and ``checkpoints/last`` (MLflow artifacts)."""
+def _save_checkpoint(work: Path, state: TrainState, args: TrainArgs, pre, post, kept: bool = True) -> None:
+    """Write ``checkpoints/last`` (MLflow artifacts: the model and the training state, what a
+    killed run resumes from) and, when ``kept``, ``checkpoints/step_XXXXXXX/pretrained_model``."""
     step = state.step
     last = work / "last"
     tmp = work / "last.tmp"
@@ -732,7 +737,8 @@ def _save_checkpoint(work: Path, state: TrainState, args: TrainArgs, pre, post) 
     state.save(tmp / "training_state.pt")
     shutil.rmtree(last, ignore_errors=True)
     os.replace(tmp, last)
-    mlflow.log_artifacts(str(last / "pretrained_model"), artifact_path=f"checkpoints/step_{step:07d}/pretrained_model")
+    if kept:
+        mlflow.log_artifacts(str(last / "pretrained_model"), artifact_path=f"checkpoints/step_{step:07d}/pretrained_model")
     mlflow.log_artifacts(str(last / "pretrained_model"), artifact_path="checkpoints/last/pretrained_model")
     mlflow.log_artifact(str(last / "training_state.pt"), artifact_path="checkpoints/last")  # last: it marks the checkpoint complete
     mlflow.log_metric("checkpoint/step", step, step=step)
