@@ -37,3 +37,20 @@ def test_a_run_started_after_the_report_is_trained_by_it(mlflow_store):
     assert [t["label"] for t in now] == ["pi0"] and now[0]["trained_now"] and not later[0]["trained_now"]
     text = "\n".join(cost_markdown(run_costs(pd.DataFrame({"finished_at": [], "seconds": [], "machine": []}), before, policies)))
     assert f"- Training: pi0 (0.0 min, run `{run.info.run_id}`) trained by this run." in text
+
+
+def test_a_fine_tunes_start_is_counted_once_after_the_policies(mlflow_store):
+    import mlflow
+
+    before = time.time() - 1
+    with mlflow.start_run() as start:
+        pass
+    tuned = []
+    for _ in range(2):  # two fine-tunes from one baseline (a control and RobustVLA)
+        with mlflow.start_run() as run:
+            mlflow.log_param("train.init_from", f"mlflow:{start.info.run_id}")
+        tuned.append(run.info.run_id)
+    costs = training_costs({"pi0": f"mlflow:{tuned[0]}", "RobustVLA": f"mlflow:{tuned[1]}", "BYOVLA": f"byovla:mlflow:{tuned[0]}"}, before)
+    assert [(t["label"], t["run"]) for t in costs] == [("pi0", tuned[0]), ("RobustVLA", tuned[1]), ("the start of pi0 and RobustVLA", start.info.run_id)]
+    assert all(t["trained_now"] for t in costs)
+    assert [t["label"] for t in training_costs({"base": f"mlflow:{start.info.run_id}", "pi0": f"mlflow:{tuned[0]}"}, before)] == ["base", "pi0"]  # a start already listed stays once

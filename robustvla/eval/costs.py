@@ -28,19 +28,30 @@ COST_EPISODE_COLUMNS = ("seconds", "machine", "finished_at")  # what run_costs r
 
 def training_costs(policies: dict[str, str], since: float) -> list[dict]:
     """Per learned policy (``{label: "mlflow:<run id>"}``; other specs, such as BYOVLA's run-time
-    wrapper, are skipped): its run id, whether this run trained it (its MLflow run ended at or
-    after ``since``: trained, or resumed and finished, by it) and its minutes from start to end."""
+    wrapper, are skipped), and then per training run a fine-tune started from (its baseline,
+    labelled "the start of <labels>"): its run id, whether this run trained it (its MLflow run
+    ended at or after ``since``: trained, or resumed and finished, by it) and its minutes from
+    start to end."""
     from robustvla.track.mlflow_runs import get_local_run  # heavy: mlflow
 
-    out = []
+    def cost(label: str, run_id: str, run) -> dict:
+        start, end = run.info.start_time / 1000, (run.info.end_time or run.info.start_time) / 1000
+        # finished after the run started: trained (or resumed and finished) by it; minutes from start to end
+        return {"label": label, "run": run_id, "trained_now": bool(end >= since), "minutes": round((end - start) / 60, 1)}
+
+    out, starts = [], {}
     for label, spec in policies.items():
         if not str(spec).startswith("mlflow:"):  # the expert, BYOVLA around a policy (trained nothing), a folder
             continue
         run_id = str(spec).removeprefix("mlflow:")
-        info = get_local_run(run_id).info
-        start, end = info.start_time / 1000, (info.end_time or info.start_time) / 1000
-        # finished after the run started: trained (or resumed and finished) by it; minutes from start to end
-        out.append({"label": label, "run": run_id, "trained_now": bool(end >= since), "minutes": round((end - start) / 60, 1)})
+        run = get_local_run(run_id)
+        out.append(cost(label, run_id, run))
+        init = run.data.params.get("train.init_from", "")
+        if init.startswith("mlflow:"):
+            starts.setdefault(init.removeprefix("mlflow:"), []).append(label)
+    for run_id, labels in starts.items():
+        if run_id not in {t["run"] for t in out}:
+            out.append(cost(f"the start of {' and '.join(labels)}", run_id, get_local_run(run_id)))
     return out
 
 
