@@ -44,10 +44,15 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless: the env builds its render
 BREAD_TASK = 2
 
 
-def time_env_steps(seed: int, profile: str = "cpu") -> float:
-    """Seconds per ``env.step`` of the rigid twin's expert episode from ``reset(seed)``, the env
-    made as ``profile``'s evaluation makes it (its env settings, both cameras rendered every
-    ``n_action_steps``-th step, when the policy queries)."""
+def expert_episode(seed: int, record: bool, profile: str = "cpu"):
+    """The expert's task-2 episode from ``reset(seed)`` in the rigid twin, made as ``profile``'s
+    evaluation makes the env (its env settings, both cameras rendered every ``n_action_steps``-th
+    step, when the policy queries): (env, seconds per ``env.step``, start qpos, ``data.ctrl`` per
+    physics substep, success). ``record``: record the commands (the timing then includes the
+    recording; time with ``record=False``)."""
+    import mujoco
+    import numpy as np
+
     from robustvla.envs.fr5.env import FR5Env
     from robustvla.envs.fr5.tasks import MAX_STEPS
     from robustvla.experts.fr5 import make_expert
@@ -56,47 +61,27 @@ def time_env_steps(seed: int, profile: str = "cpu") -> float:
     prof = get_profile(profile)
     env = FR5Env(task=BREAD_TASK, render_every=prof.n_action_steps, **prof.env_kwargs())
     env.reset(seed=seed)
-    expert, seconds, steps = make_expert(env), 0.0, 0
-    for _ in range(MAX_STEPS):
-        action = expert.act()
-        t0 = time.perf_counter()
-        _, _, terminated, truncated, info = env.step(action)
-        seconds, steps = seconds + time.perf_counter() - t0, steps + 1
-        if terminated or truncated or info["success"]:
-            break
-    env.close()
-    return seconds / steps
-
-
-def record_expert(seed: int):
-    """(env, start qpos, start qvel, ctrl per physics substep, success) of the expert on task 2."""
-    import mujoco
-    import numpy as np
-
-    from robustvla.envs.fr5.env import FR5Env
-    from robustvla.envs.fr5.tasks import MAX_STEPS
-    from robustvla.experts.fr5 import make_expert
-
-    env = FR5Env(task=BREAD_TASK, resolution=64)
-    env.reset(seed=seed)
-    qpos, qvel = env.data.qpos.copy(), env.data.qvel.copy()
-    ctrls, step = [], mujoco.mj_step
+    qpos, ctrls, step = env.data.qpos.copy(), [], mujoco.mj_step
 
     def recording_step(model, data):
         ctrls.append(data.ctrl.copy())
         step(model, data)
 
-    expert, success = make_expert(env), False
-    mujoco.mj_step = recording_step
+    expert, seconds, steps, success = make_expert(env), 0.0, 0, False
+    if record:
+        mujoco.mj_step = recording_step
     try:
         for _ in range(MAX_STEPS):
-            _, _, terminated, truncated, info = env.step(expert.act())
-            success = bool(info["success"])
+            action = expert.act()
+            t0 = time.perf_counter()
+            _, _, terminated, truncated, info = env.step(action)
+            seconds, steps, success = seconds + time.perf_counter() - t0, steps + 1, bool(info["success"])
             if terminated or truncated or success:
                 break
     finally:
         mujoco.mj_step = step
-    return env, qpos, qvel, np.asarray(ctrls), success
+    env.close()
+    return env, seconds / steps, qpos, np.asarray(ctrls), success
 
 
 def soft_scene_xml(rigid_xml: str, pos, quat, young: float, trilinear: bool) -> str:
@@ -151,7 +136,9 @@ def bread_centre(model, data, soft: bool):
         f = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_FLEX, "bread")
         a, n = model.flex_vertadr[f], model.flex_vertnum[f]
         return data.flexvert_xpos[a : a + n].mean(axis=0)
-    return data.body("bread").xpos + np.array([0.0, 0.0, 0.02])
+    from robustvla.envs.fr5.objects import OBJECTS
+
+    return data.body("bread").xpos + np.array([0.0, 0.0, OBJECTS["bread"].half[2]])  # the body frame sits at the base
 
 
 def main(argv=None) -> int:
@@ -169,7 +156,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
-    env, qpos, qvel, ctrls, success = record_expert(args.seed)
+    env, _, qpos, ctrls, success = expert_episode(args.seed, record=True)
     rigid = env.model
     n_substeps = env.n_substeps
     bread_adr = rigid.joint("bread_joint").qposadr[0]
@@ -189,7 +176,7 @@ def main(argv=None) -> int:
     times, env_step = {k: [] for k in models}, []
     finals = {}
     for _ in range(args.rounds):  # alternated: a slow moment of the machine hits every variant
-        env_step.append(time_env_steps(args.seed))
+        env_step.append(expert_episode(args.seed, record=False)[1])
         for label, (model, soft) in models.items():
             sec, data, resets = replay(model, soft_start if soft else start, ctrls)
             times[label].append(sec)

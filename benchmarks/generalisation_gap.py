@@ -61,15 +61,14 @@ def new_placement_errors(policy, suite: str, tasks, seeds: int, env_kwargs: dict
     import numpy as np
 
     import robustvla.envs as envs
-    from robustvla.experts.fr5 import make_expert as fr5_expert
-    from robustvla.experts.pick_place import make_expert as libero_expert
+    from robustvla.data.demos import suite_experts
 
     pred, true = [], []
     for task in tasks:
         env = envs.make(suite, task=task, render_every=1, **env_kwargs)
         for k in range(seeds):
             obs, _ = env.reset(seed=1000 + k)
-            expert = (fr5_expert if suite == "fr5" else libero_expert)(env)
+            expert = suite_experts(suite).make_expert(env)
             for step in range(max_steps):
                 action = expert.act()
                 if step % every == 0:

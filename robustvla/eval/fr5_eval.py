@@ -128,8 +128,8 @@ def fr5_markdown(stats: pd.DataFrame, made: dict, control: str = FR5_COLUMNS[0])
     for r in pooled_all.itertuples():
         vs = "(control)" if r.policy == control else (f"{100 * r.diff:+.1f} [{100 * r.diff_low:+.0f}, {100 * r.diff_high:+.0f}]" if r.trials else "-")
         p = "" if r.policy == control or not r.trials else f"{r.mcnemar_p:.3g}"
-        drop = "" if r.modality == "clean" or not r.trials else f"{100 * (r.rate - clean.get(r.policy, np.nan)):+.0f}"
-        lines.append(f"| {r.modality} | {r.policy} | {100 * r.rate:.0f}% [{100 * r.ci_low:.0f}, {100 * r.ci_high:.0f}] | {drop} | {vs} | {p} |")
+        change = "" if r.modality == "clean" or not r.trials else f"{100 * (r.rate - clean.get(r.policy, np.nan)):+.0f}"
+        lines.append(f"| {r.modality} | {r.policy} | {100 * r.rate:.0f}% [{100 * r.ci_low:.0f}, {100 * r.ci_high:.0f}] | {change} | {vs} | {p} |")
     pooled = pooled_all[(pooled_all.policy != control) & (pooled_all.trials > 0)]
     if len(pooled):
         half = 100 * float(((pooled.diff_high - pooled.diff_low) / 2).max())

@@ -7,7 +7,7 @@ typical household ones (this package's choices): a plate of radius 9 cm, a bowl 
 and 4.5 cm tall, a cup 8 cm across and 9 cm tall, both open with 6 / 5 mm walls (16 / 12 flat
 segments), and the **bread, a rigid proxy** of a bread roll: a 10 x 3.5 x 4 cm box of 40 g (the
 real task's bread is soft; a rigid box of its size and mass stands in for it: a MuJoCo flex of
-the same box costs 3.3x a control step of the twin here, over the issue's 1.5x line, see
+the same box costs about 3x a control step of the twin here, over the issue's 1.5x line, see
 ``benchmarks/fr5_soft_bread.py`` and ``reports/cpu/fr5_soft_bread.md``).
 
 Example:
