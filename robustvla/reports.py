@@ -18,7 +18,7 @@ Committed data, per notebook:
   episode), ``backbones_speed.json`` and ``backbones_run.json`` -> ``backbones.md``,
   ``fig3c_backbones.png`` and ``fig_pi0_vs_fast.png``;
 - ``06_openvla_table``: ``openvla_table_episodes.csv`` and ``openvla_table_run.json`` ->
-  ``openvla_table.md`` and ``table7_openvla.png``;
+  ``openvla_table.md``, ``table7_openvla.png`` and ``fig4a_openvla.png``;
 - ``07_robust_sweep``: ``robust_sweep_episodes.csv`` (one row per episode) and
   ``robust_sweep_run.json`` -> ``robust_sweep.md`` and ``fig_robust_sweep.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
@@ -363,11 +363,14 @@ OPENVLA_CSV, OPENVLA_RUN = "openvla_table_episodes.csv", "openvla_table_run.json
 
 
 def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
-    """Table 7 (``openvla_table.md``, ``table7_openvla.png``): OpenVLA-style against
-    RobustVLA(OpenVLA-style) and against BYOVLA(OpenVLA-style) (clean and the visual rows only) in
-    Table 1's paired format, from one row per episode saved beside them."""
-    from robustvla.eval.backbones import BYOVLA_ROWS_MODALITIES, OPENVLA_COLUMNS
+    """Table 7 (``openvla_table.md``, ``table7_openvla.png``) and Fig. 4a (``fig4a_openvla.png``):
+    OpenVLA-style against RobustVLA(OpenVLA-style) and against BYOVLA(OpenVLA-style) (clean and the
+    visual rows only) in Table 1's paired format, read against the paper's Table 7
+    (:func:`robustvla.eval.openvla_table.openvla_verdict`), from one row per episode saved beside them."""
+    from robustvla.eval.backbones import BYOVLA_ROWS_MODALITIES, OPENVLA_COLUMNS, backbone_summary, byovla_rows
+    from robustvla.eval.openvla_table import openvla_verdict
     from robustvla.eval.table1 import paired_table_from_episodes, table1_markdown
+    from robustvla.plots.backbones import backbones_figure
     from robustvla.plots.versus import versus_figure
 
     prof = get_profile(profile)
@@ -375,11 +378,12 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
     _save_episodes(out_dir, episodes, made, OPENVLA_CSV, OPENVLA_RUN)
     labelled = episodes.assign(success=episodes.outcome == "success")
     control, byovla, robust = OPENVLA_COLUMNS
-    lines = ["# OpenVLA-style with BYOVLA and RobustVLA (paper Table 7)", "",
+    lines = ["# OpenVLA-style with BYOVLA and RobustVLA (paper Table 7, Fig. 4a)", "",
              f"Profile `{prof.name}`: {prof.suite} tasks {list(prof.tasks)}, paired episodes (the same init state and seed for every column). "
              f"RobustVLA(OpenVLA-style) is a fine-tune of the OpenVLA-style baseline under Table 1's protocol (the output term: the one-bin search); "
              f"the control is the same baseline fine-tuned with the clean objective. BYOVLA edits the images, so on this backbone it is evaluated on clean and "
              f"the {' and '.join(BYOVLA_ROWS_MODALITIES)} rows only. Made by `{made.get('command', '?')}` on {made.get('machine', '?')}.", ""]
+    lines += openvla_verdict(labelled, OPENVLA_COLUMNS, byovla_rows())
     tables = {}
     for other in (robust, byovla):
         if other in set(episodes.policy) and control in set(episodes.policy):
@@ -392,6 +396,10 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
     if robust in tables:
         paths.append(out_dir / "table7_openvla.png")
         versus_figure(tables[robust], control, robust, title=f"Table 7: {control} vs {robust}, profile {prof.name}").savefig(paths[-1], dpi=120)
+    order = [c for c in OPENVLA_COLUMNS if c in set(labelled.policy)]
+    summary = backbone_summary(labelled[labelled.policy.isin(order)]).set_index("policy").loc[order].reset_index()
+    paths.append(out_dir / "fig4a_openvla.png")
+    backbones_figure(summary, title=f"Fig. 4a: the OpenVLA-style backbone, profile {prof.name} (BYOVLA: clean and the visual rows)").savefig(paths[-1], dpi=120)
     return paths
 
 

@@ -204,6 +204,8 @@ def _check_openvla_table(out, prof):
     assert set(eps[eps.policy == byovla].perturbation) == set(byovla_rows()) and eps[eps.policy == robust].perturbation.nunique() == 18
     report = (out / "openvla_table.md").read_text()
     assert f"## {control} against {robust}" in report and f"## {control} against {byovla}" in report and "McNemar" in report
+    assert "## Against the paper" in report and f"| {byovla} - {control} | BYOVLA's rows (9) | 9 |" in report  # one pair per visual row at smoke
+    assert (out / "fig4a_openvla.png").stat().st_size > 1000
     _rebuild(prof, "06_openvla_table", out)
     assert (out / "openvla_table.md").read_text() == report
 
