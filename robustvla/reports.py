@@ -31,6 +31,7 @@ Committed data, per notebook:
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
   ``pi0_vs_byovla_run.json`` -> ``pi0_vs_byovla.md`` and ``fig3b_pi0_vs_byovla.png``;
 - ``13_fr5``: ``fr5_episodes.csv`` (one row per trial) and ``fr5_run.json`` -> ``fr5.md`` and ``fig5_fr5.png``;
+  with the twin's RobustVLA bundle under ``runs/``, ``fig_fr5_training_loss.png``;
 - ``14_fr5_scaling``: ``fr5_scaling_episodes.csv`` (one row per trial) and ``fr5_scaling_run.json`` ->
   ``fr5_scaling.md`` and ``fig6_fr5_scaling.png``.
 
@@ -411,7 +412,9 @@ FR5_CSV, FR5_RUN = "fr5_episodes.csv", "fr5_run.json"
 
 
 def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
-    """Fig. 5 (``fig5_fr5.png``) and ``fr5.md`` from one row per FR5 trial, saved beside them."""
+    """Fig. 5 (``fig5_fr5.png``) and ``fr5.md`` from one row per FR5 trial, saved beside them;
+    and the paper's ``fig:realworld_loss`` (``fig_fr5_training_loss.png``), the twin's RobustVLA
+    training losses, where its run's metrics can be read (:func:`_run_history`)."""
     from robustvla.eval.fr5_eval import FR5_COLUMNS, fr5_markdown, fr5_statistics
     from robustvla.plots.fr5 import fr5_figure
 
@@ -422,10 +425,55 @@ def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profi
     stats = fr5_statistics(episodes, control)
     md = out_dir / "fr5.md"
     md.write_text(fr5_markdown(stats, {**made, "profile": prof.name}, control))
+    paths = [md, out_dir / "fig5_fr5.png"]
+    fr5_figure(stats, title=f"FR5 twin: tasks {list(prof.fr5_tasks)}, profile {prof.name}").savefig(paths[1], dpi=120)
+    spec = made.get("policies", {}).get("RobustVLA", "")
+    history = _run_history(out_dir, spec.removeprefix("mlflow:")) if spec.startswith("mlflow:") else None
+    md.write_text(md.read_text().rstrip("\n") + "\n\n" + "\n".join(_fr5_loss_section(history, spec, out_dir, prof.name, paths)) + "\n")
     _append_cost(md, made)
-    fig = out_dir / "fig5_fr5.png"
-    fr5_figure(stats, title=f"FR5 twin: tasks {list(prof.fr5_tasks)}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return paths
+
+
+def _run_history(out_dir: Path, run_id: str) -> pd.DataFrame | None:
+    """A training run's metrics by step: from its committed bundle under ``out_dir/runs``, else
+    from the MLflow store; None when neither holds the run."""
+    from robustvla.robust.history import bundle_history, metric_history
+    from robustvla.track.bundles import find_bundle
+
+    bundle = find_bundle(out_dir / "runs", run_id)
+    if bundle is not None:
+        return bundle_history(bundle)
+    try:
+        return metric_history(run_id)
+    except LookupError:
+        return None
+
+
+def _fr5_loss_section(history: pd.DataFrame | None, spec: str, out_dir: Path, profile: str, paths: list[Path]) -> list[str]:
+    """The twin's RobustVLA training losses (paper ``fig:realworld_loss``): the figure (appended
+    to ``paths``) and the last 1,000-step block of each component, or why there is none."""
+    from robustvla.plots.training import training_dynamics_figure
+    from robustvla.robust.dynamics import dynamics_summary
+
+    lines = ["## Training losses of the twin's RobustVLA (paper fig:realworld_loss)", ""]
+    if history is None or history.empty:
+        return lines + [f"Not drawn: neither a bundle under `runs/` nor this machine's MLflow store holds the metrics of `{spec or 'RobustVLA'}`."]
+    key = "robustvla_seed0"
+    paths.append(out_dir / "fig_fr5_training_loss.png")
+    fig = training_dynamics_figure({key: history}, smooth=max(1, int(history.index.max()) // 50))
+    fig.suptitle(f"FR5 twin, RobustVLA fine-tune ({spec}), profile {profile}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(paths[-1], dpi=120)
+    r = dynamics_summary({key: history}).iloc[0]
+    fmt = lambda v: "-" if pd.isna(v) else f"{v:.3f}"  # noqa: E731
+    pct = lambda v: "-" if pd.isna(v) else f"{100 * v:.1f}%"  # noqa: E731
+    shares = r[[c for c in r.index if c.startswith("share_")]].dropna().sort_values(ascending=False)
+    top = [f"{arm.removeprefix('share_')} {pct(v)}" for arm, v in shares.head(3).items()]
+    arms = f" UCB's most-pulled arms: {', '.join(top)} of the pulls." if top else ""
+    return lines + [f"![the twin's RobustVLA: component losses, arm shares and arm gaps]({paths[-1].name})", "",
+                    f"{int(r['steps']):,} steps; over the last 1,000: L_clean {fmt(r['clean_last'])} ({pct(r['clean_change'])} from the block before), "
+                    f"L_in {fmt(r['in_last'])} ({pct(r['in_change'])}), L_out {fmt(r['out_last'])} ({pct(r['out_change'])}).{arms} "
+                    "The paper's curves are smooth and stable; a block-to-block change under 5% is Table 1's budget check."]
 
 
 FR5_SCALING_CSV, FR5_SCALING_RUN = "fr5_scaling_episodes.csv", "fr5_scaling_run.json"

@@ -360,3 +360,30 @@ def test_the_fr5_page_reads_each_policys_drop_and_warns_of_a_floor():
     assert "**A floor**: pi0 succeeds in 20% of its clean trials, below 50%" in low
     assert "A floor" not in high and "| action | pi0 | 10% [2, 40] | -80 |" in high
     assert "change from its own clean, points" in low and "The pooled rows stand on 10 pairs each;" in low
+
+
+def test_the_fr5_page_draws_robustvlas_training_losses_from_its_bundle_or_says_why_not(tmp_path):
+    import json
+    import shutil
+    from pathlib import Path
+
+    import pandas as pd
+
+    from robustvla.reports import write_fr5_report
+
+    rows = [{"policy": policy, "suite": "fr5", "task": 0, "perturbation": "clean", "modality": "clean", "index": i, "success": i < 5, "outcome": "success" if i < 5 else "failure"}
+            for policy in ("pi0", "RobustVLA") for i in range(10)]
+    made = {"policies": {"pi0": "mlflow:aaaa", "RobustVLA": "mlflow:no-such-run"}}
+    text = write_fr5_report(pd.DataFrame(rows), tmp_path, "smoke", made)[0].read_text()
+    assert "## Training losses of the twin's RobustVLA" in text and "Not drawn: neither a bundle under `runs/` nor this machine's MLflow store holds the metrics of `mlflow:no-such-run`" in text
+    assert not (tmp_path / "fig_fr5_training_loss.png").exists()
+    # the committed FR5 RobustVLA bundle: its run id in run.json finds it, the figure and the last block come from its metrics
+    bundle = next((Path(__file__).parents[1] / "reports" / "cpu" / "runs").glob("pi0-small-robustvla-fr5-*"))
+    (tmp_path / "runs" / bundle.name).mkdir(parents=True)
+    for name in ("run.json", "metrics.csv.gz"):  # what the page reads (not the weights)
+        shutil.copy(bundle / name, tmp_path / "runs" / bundle.name / name)
+    run_id = json.loads((bundle / "run.json").read_text())["run_id"]
+    paths = write_fr5_report(pd.DataFrame(rows), tmp_path, "smoke", {"policies": {"pi0": "mlflow:aaaa", "RobustVLA": f"mlflow:{run_id}"}})
+    text = paths[0].read_text()
+    assert paths[-1].name == "fig_fr5_training_loss.png" and paths[-1].stat().st_size > 1000
+    assert "5,000 steps; over the last 1,000: L_clean 0.268" in text and "UCB's most-pulled arms: gaussian" in text

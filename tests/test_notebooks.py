@@ -221,6 +221,7 @@ def _check_fr5(out, prof):
     report = (out / "fr5.md").read_text()
     assert "## Per task (successes / trials)" in report and "against pi0" in report and "| instruction | RobustVLA |" in report
     assert (out / "fig5_fr5.png").stat().st_size > 1000
+    assert "## Training losses of the twin's RobustVLA" in report and (out / "fig_fr5_training_loss.png").stat().st_size > 1000  # its run is in the notebooks' store
     _rebuild(prof, "13_fr5", out)
     assert (out / "fr5.md").read_text() == report
 
