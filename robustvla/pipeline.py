@@ -126,6 +126,17 @@ def finetuned_policy(profile: str | Profile, method: str, progress: bool = True,
     return run_policy(train(args, progress=progress, method_kwargs=method_kwargs, reuse_imported=REUSE_IMPORTED).run_id)
 
 
+def finetuned_variants(profile: str | Profile, model_kwargs: dict[str, dict | None], progress: bool = True) -> dict[str, str]:
+    """{label: policy spec} of an ablation's models, each a fine-tune of the baseline under Table
+    1's protocol at the profile's first training seed, trained when missing: ``None`` is the clean
+    control (Table 1's pi0), a dict RobustVLA with those hyperparameters (``{}``: Table 1's own
+    RobustVLA, the same run)."""
+    prof = get_profile(profile)
+    seed = prof.table1_seeds[0]
+    return {label: finetuned_policy(prof, "baseline" if kwargs is None else "robustvla", progress=progress, seed=seed, method_kwargs=kwargs)
+            for label, kwargs in model_kwargs.items()}
+
+
 def fr5_demo_config(profile: str | Profile):
     """The FR5 twin's demonstrations (paper section 5.3): ``fr5_demos_per_task`` per task of ``fr5_tasks``."""
     from robustvla.data import DemoConfig  # heavy: mujoco

@@ -72,6 +72,7 @@ class Profile:
     # the action-eps ablation and the loss-success correlation (09_action_eps)
     eps_ablation: tuple[float, ...] = (0.015, 0.03, 0.06)  # RobustVLA's eps_out (0.03: Table 1's own model)
     eps_ablation_episodes: int = 10  # paired episodes per (task, row) on clean and the 5 action rows
+    ucb_ablation_episodes: int = 10  # paired episodes per (task, row) of 10_ucb_ablation, on clean and the 6 observation rows
     heldout_demos_per_task: int = 5  # demonstrations no model trains on, for the adversarial loss
     heldout_loss_frames: int = 512  # held-out frames the adversarial loss is averaged over
     backbone_episodes: int = 5  # paired episodes per (task, row) and per (task, level) of 05_backbones and 06_openvla_table
@@ -143,6 +144,7 @@ PROFILES: dict[str, Profile] = {
         robust_sweep_episodes=1,
         eps_ablation=(0.015, 0.03),
         eps_ablation_episodes=1,
+        ucb_ablation_episodes=1,
         heldout_demos_per_task=1,
         heldout_loss_frames=16,
         backbone_episodes=1,

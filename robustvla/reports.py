@@ -26,6 +26,8 @@ Committed data, per notebook:
 - ``09_action_eps``: ``action_eps_episodes.csv`` (one row per episode), ``action_eps_losses.csv``
   (one held-out loss per model) and ``action_eps_run.json`` -> ``action_eps.md`` and
   ``fig_loss_success.png``;
+- ``10_ucb_ablation``: ``ucb_ablation_episodes.csv`` (one row per episode) and
+  ``ucb_ablation_run.json`` -> ``ucb_ablation.md`` and ``fig_ucb_ablation.png``;
 - ``11_inference_speed``: ``inference_speed.json`` (every timed query and episode) ->
   ``inference_speed.md`` and ``fig4b_inference_speed.png``;
 - ``12_pi0_vs_byovla``: ``pi0_vs_byovla_episodes.csv`` (Table 1's rows of the two columns) and
@@ -315,6 +317,31 @@ def _rebuild_action_eps(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, EPS_CSV, EPS_RUN, write_action_eps_report)
 
 
+UCB_CSV, UCB_RUN = "ucb_ablation_episodes.csv", "ucb_ablation_run.json"
+
+
+def write_ucb_ablation_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """``tab:ucb_ablation`` (``ucb_ablation.md``, ``fig_ucb_ablation.png``) from one row per
+    episode, saved beside them with ``made``."""
+    from robustvla.eval.ucb_ablation import paper_value, ucb_markdown, ucb_success_table, ucb_versus_robust
+    from robustvla.plots.ucb_ablation import ucb_ablation_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, UCB_CSV, UCB_RUN)
+    success = ucb_success_table(episodes)
+    md = out_dir / "ucb_ablation.md"
+    md.write_text(ucb_markdown(success, ucb_versus_robust(episodes), prof, made))
+    _append_cost(md, made)
+    fig = out_dir / "fig_ucb_ablation.png"
+    ucb_ablation_figure(success, paper_value, title=f"UCB ablation: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_ucb_ablation(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, UCB_CSV, UCB_RUN, write_ucb_ablation_report)
+
+
 BACKBONES_CSV, BACKBONES_SWEEP_CSV, BACKBONES_SPEED, BACKBONES_RUN = "backbones_episodes.csv", "backbones_sweep_episodes.csv", "backbones_speed.json", "backbones_run.json"
 
 
@@ -551,7 +578,7 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
     return write_inference_speed_report(json.loads(path.read_text()), out_dir, prof) if path.exists() else []
 
 
-REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps,
+REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps, "10_ucb_ablation": _rebuild_ucb_ablation,
               "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus, "13_fr5": _rebuild_fr5,
               "14_fr5_scaling": _rebuild_fr5_scaling}
 

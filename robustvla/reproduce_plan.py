@@ -21,6 +21,7 @@ from robustvla.eval.archive import archive_dir, archived_episodes
 from robustvla.eval.harness import BYOVLA_PREFIX, episode_outcome, results_dir, scan_episodes
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
+from robustvla.eval.ucb_ablation import ucb_config, ucb_model_kwargs
 from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
 from robustvla.eval.mixed import mixed_config
 from robustvla.eval.render_check import FULL_LABEL, render_check_configs
@@ -259,22 +260,36 @@ def _robust_sweep_items(prof: Profile, dataset, base: str | None, runs: list) ->
     return [*items, _cells_item("noise-level cells of pi0 and RobustVLA", _sweep(lambda p: robust_sweep_config(prof, p), specs))]
 
 
-def _action_eps_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
-    """The eps ablation's models (pi0 and RobustVLA at each eps, the eps 0.03 ones Table 1's),
-    the held-out demonstrations, and the cells of clean and the action rows."""
+def _variant_items(prof: Profile, dataset, base: str | None, runs: list, model_kwargs: dict[str, dict | None]) -> tuple[list[Item], list[str | None]]:
+    """An ablation's fine-tunes (:func:`robustvla.pipeline.finetuned_variants`: None the control,
+    a dict RobustVLA with those kwargs) and their specs; Table 1's own two runs are named as such."""
     items, specs = [], []
-    for label, kwargs in eps_model_kwargs(prof).items():
+    for label, kwargs in model_kwargs.items():
         method = "baseline" if kwargs is None else "robustvla"
         shared = {None: "pi0", "{}": "RobustVLA"}.get(None if kwargs is None else str(kwargs))  # Table 1's own runs: listed (and counted) once
         item, spec = _finetune_item(prof, dataset, base, runs, shared or label, method, prof.table1_seeds[0], kwargs)
         items.append(item)
         specs.append(spec)
+    return items, specs
+
+
+def _action_eps_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """The eps ablation's models (pi0 and RobustVLA at each eps, the eps 0.03 ones Table 1's),
+    the held-out demonstrations, and the cells of clean and the action rows."""
+    items, specs = _variant_items(prof, dataset, base, runs, eps_model_kwargs(prof))
     held = pipeline.heldout_demo_config(prof)
     done = (pipeline.demos_path(prof).parent / held.name / MANIFEST).exists()
     items.append(Item(f"held-out demos {held.name}", "complete" if done else "missing", demos=0 if done else held.episodes * len(held.tasks)))
     items.append(_cells_item("clean and action-row cells of the eps models", _sweep(lambda p: eps_config(prof, p), specs)))
     items.append(Item("held-out adversarial loss of each model", "always run", minutes=2 * len(specs)))
     return items
+
+
+def _ucb_ablation_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """The UCB ablation's models (pi0, Table 1's RobustVLA and the three variants) and the cells
+    of clean and the observation rows."""
+    items, specs = _variant_items(prof, dataset, base, runs, ucb_model_kwargs())
+    return [*items, _cells_item("clean and observation-row cells of the UCB models", _sweep(lambda p: ucb_config(prof, p), specs))]
 
 
 def _backbone_controls(prof: Profile, dataset, base: str | None, runs: list, labels) -> tuple[list[Item], dict[str, str | None]]:
@@ -388,6 +403,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     plans["07_robust_sweep"] = [demos, base_item, *_robust_sweep_items(prof, dataset, base, runs)]
     plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
     plans["09_action_eps"] = [demos, base_item, *_action_eps_items(prof, dataset, base, runs)]
+    plans["10_ucb_ablation"] = [demos, base_item, *_ucb_ablation_items(prof, dataset, base, runs)]
     mixed = plans["08_mixed"]
     plans["11_inference_speed"] = [demos, base_item, mixed[2], mixed[3], Item("timing pi0, RobustVLA and BYOVLA(pi0)", "always run", minutes=10)]
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]

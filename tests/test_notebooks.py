@@ -210,6 +210,21 @@ def _check_openvla_table(out, prof):
     assert (out / "openvla_table.md").read_text() == report
 
 
+def _check_ucb_ablation(out, prof):
+    from robustvla.eval.ucb_ablation import UCB_ROWS, ucb_model_kwargs
+
+    eps = pd.read_csv(out / "ucb_ablation_episodes.csv")
+    models = list(ucb_model_kwargs())
+    assert list(dict.fromkeys(eps.policy)) == models and set(eps.perturbation) == set(UCB_ROWS)
+    assert len(eps) == len(models) * len(UCB_ROWS) * len(prof.tasks) * prof.ucb_ablation_episodes and eps.spec.nunique() == len(models)  # each variant its own run
+    assert (eps.groupby(["perturbation", "task", "index"]).seed.nunique() == 1).all()  # paired
+    report = (out / "ucb_ablation.md").read_text()
+    assert "**observation average**" in report and "| exp_coef=1.5 | the 6 observation rows | 6 |" in report and " / 90.0 |" in report
+    assert (out / "fig_ucb_ablation.png").stat().st_size > 1000
+    _rebuild(prof, "10_ucb_ablation", out)
+    assert (out / "ucb_ablation.md").read_text() == report
+
+
 def _check_fr5(out, prof):
     from robustvla.eval.fr5_eval import FR5_COLUMNS, FR5_MODALITY_ROWS, fr5_row_trials
     eps = pd.read_csv(out / "fr5_episodes.csv")
@@ -265,7 +280,7 @@ def _check_inference_speed(out, prof):
 
 
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
-          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps,
+          "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps, "10_ucb_ablation": _check_ucb_ablation,
           "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla, "13_fr5": _check_fr5,
           "14_fr5_scaling": _check_fr5_scaling}
 

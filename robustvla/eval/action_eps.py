@@ -82,15 +82,7 @@ def eps_models(profile, progress: bool = True) -> dict[str, str]:
     """{label: policy spec} of :func:`eps_model_kwargs`, each trained when missing."""
     from robustvla import pipeline
 
-    prof = get_profile(profile)
-    seed = prof.table1_seeds[0]
-    out = {}
-    for label, kwargs in eps_model_kwargs(prof).items():
-        if kwargs is None:
-            out[label] = pipeline.finetuned_policy(prof, "baseline", progress=progress, seed=seed)
-        else:
-            out[label] = pipeline.finetuned_policy(prof, "robustvla", progress=progress, seed=seed, method_kwargs=kwargs)
-    return out
+    return pipeline.finetuned_variants(profile, eps_model_kwargs(profile), progress=progress)
 
 
 def eps_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
@@ -136,19 +128,20 @@ def eps_losses(profile, labels: dict[str, str], space: str | None = None, eps: f
     return pd.DataFrame(rows)
 
 
-def eps_success_table(eps: pd.DataFrame) -> pd.DataFrame:
-    """Per model (in order of appearance) and row: finished episodes, success rate and Wilson 95%
-    interval; plus ``action average`` (the 5 action rows pooled), the number the paper tabulates."""
+def eps_success_table(eps: pd.DataFrame, rows=EPS_ROWS, pooled: tuple[str, tuple[str, ...]] = ("action average", ACTION_ROWS)) -> pd.DataFrame:
+    """Per model (in order of appearance) and row of ``rows``: finished episodes, success rate and
+    Wilson 95% interval; plus the pooled row ``pooled`` = (label, its rows), by default ``action
+    average`` (the 5 action rows pooled), the number the paper tabulates."""
     eps = eps[eps.outcome != "error"]
-    rows = []
+    table, rows = [], list(rows)
     for policy in dict.fromkeys(eps.policy):
         mine = eps[eps.policy == policy]
-        groups = [(r, mine[mine.perturbation == r]) for r in EPS_ROWS] + [("action average", mine[mine.perturbation.isin(ACTION_ROWS)])]
+        groups = [(r, mine[mine.perturbation == r]) for r in rows] + [(pooled[0], mine[mine.perturbation.isin(pooled[1])])]
         for row, grp in groups:
             k, n = int(grp.success.sum()), len(grp)
             lo, hi = wilson_interval(k, n)
-            rows.append({"policy": policy, "row": row, "episodes": n, "success": k / n if n else np.nan, "ci_low": lo, "ci_high": hi})
-    return pd.DataFrame(rows)
+            table.append({"policy": policy, "row": row, "episodes": n, "success": k / n if n else np.nan, "ci_low": lo, "ci_high": hi})
+    return pd.DataFrame(table)
 
 
 def loss_success_correlation(points: pd.DataFrame, boot: int = 2000, seed: int = 0) -> dict:
