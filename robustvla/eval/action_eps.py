@@ -85,11 +85,12 @@ def eps_models(profile, progress: bool = True) -> dict[str, str]:
     return pipeline.finetuned_variants(profile, eps_model_kwargs(profile), progress=progress)
 
 
-def eps_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
-    """Clean and the 5 action rows at their paper defaults (Table 1's cells), paired."""
+def eps_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None, rows=EPS_ROWS) -> SweepConfig:
+    """Clean and the 5 action rows (or ``rows``) at their paper defaults (Table 1's cells), paired,
+    at ``episodes`` (default the profile's ``eps_ablation_episodes``) per (task, row)."""
     prof = get_profile(profile)
     return SweepConfig.from_dict({
-        **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": list(EPS_ROWS),
+        **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": list(rows),
         "episodes": episodes or prof.eps_ablation_episodes, "workers": workers or prof.workers, "record_episodes": 0,
     })
 

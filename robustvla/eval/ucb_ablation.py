@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 
 from robustvla import perturbations as P
-from robustvla.eval.action_eps import EPS_EPISODE_COLUMNS, eps_success_table
-from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
+from robustvla.eval.action_eps import eps_config, eps_episode_rows, eps_success_table
+from robustvla.eval.sweep import SweepConfig
 from robustvla.eval.table1_stats import paired_comparisons
 from robustvla.profiles import get_profile
 
@@ -69,17 +69,12 @@ def ucb_models(profile, progress: bool = True) -> dict[str, str]:
 
 
 def ucb_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
-    """Clean and the 6 observation rows at their paper defaults (Table 1's cells), paired."""
-    prof = get_profile(profile)
-    return SweepConfig.from_dict({
-        **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": list(UCB_ROWS),
-        "episodes": episodes or prof.ucb_ablation_episodes, "workers": workers or prof.workers, "record_episodes": 0,
-    })
+    """Clean and the 6 observation rows at their paper defaults (Table 1's cells), paired, at
+    ``episodes`` (default the profile's ``ucb_ablation_episodes``) per (task, row)."""
+    return eps_config(profile, policies, episodes=episodes or get_profile(profile).ucb_ablation_episodes, workers=workers, rows=UCB_ROWS)
 
 
-def ucb_episode_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
-    """One row per stored episode (the eps ablation's columns), ``policy`` the model's label."""
-    return labelled_episode_rows(root, cfg, labels)[list(EPS_EPISODE_COLUMNS)]
+ucb_episode_rows = eps_episode_rows  # one row per stored episode, the eps ablation's columns
 
 
 def ucb_success_table(episodes: pd.DataFrame) -> pd.DataFrame:
