@@ -64,12 +64,14 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 #   at every step; 2.61x again on the demos' run). On the demos' tokenizer a random-init pi0-FAST
 #   may decode up to a 107-token limit (45 on the synthetic one) and cost 3.01x; trained weights end
 #   at EOS, so the first run's 1.61x is kept.
-# A robust fine-tune of OpenVLA-style (its exact bin search) is not measured: it is priced at pi0's
-# robust step. BYOVLA around OpenVLA-style is priced at BYOVLA(pi0)'s episode times the same
+# A robust fine-tune of OpenVLA-style (its exact bin search, pixel PGD through the same trunk), in
+# operation: 5,000 steps in 108 min (0.77 steps/s, 06's RobustVLA(OpenVLA-style), 2026-12-24), 1.4x
+# pi0's robust step; the other backbones' robust steps are priced at pi0's. BYOVLA around OpenVLA-style is priced at BYOVLA(pi0)'s episode times the same
 # episode ratio; from its measured parts (a greedy probe 0.148 s against a 0.029 s plain query, 100
 # probed queries per 100 steps against pi0's 10) it costs about 2.1x a BYOVLA(pi0) episode, so
 # this overstates it by about 20% until 06 measures it in operation.
 BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 2.15, "openvla": 0.99}
+ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE = {"openvla": 0.77}  # measured in operation (above); others: ROBUST_TRAIN_STEPS_PER_S
 BACKBONE_EPISODE_COST = {"pi0": 1.0, "pi0_fast": 1.61, "openvla": 2.57}
 
 
@@ -123,8 +125,11 @@ def _steps_done(run) -> int:
 
 def _train_rate(method: str, policy: str) -> float:
     """Training steps/s of ``method`` on ``policy``: a baseline step at its backbone's measured
-    cost (:data:`BACKBONE_TRAIN_STEP_COST`), every robust method at pi0's robust rate."""
-    return TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(policy, 1.0) if method == "baseline" else ROBUST_TRAIN_STEPS_PER_S
+    cost (:data:`BACKBONE_TRAIN_STEP_COST`), every robust method at its backbone's measured robust
+    rate (:data:`ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE`), else at pi0's."""
+    if method == "baseline":
+        return TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST.get(policy, 1.0)
+    return ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE.get(policy, ROBUST_TRAIN_STEPS_PER_S)
 
 
 def _train_item(label: str, args, runs: list, method_kwargs: dict | None = None) -> tuple[Item, str | None]:

@@ -200,3 +200,7 @@ def test_the_plan_prices_token_head_episodes_and_steps_at_their_measured_cost(ml
     for policy in ("pi0", "pi0_fast", "openvla"):
         item, spec = _train_item("baseline", TrainArgs(dataset="/nowhere/demos", policy=policy, steps=600), [])
         assert spec is None and item.found == "missing" and item.steps_per_s == pytest.approx(TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST[policy])
+    # a robust fine-tune at its backbone's rate measured in operation (OpenVLA-style's bin search), else at pi0's
+    from robustvla.reproduce_plan import ROBUST_TRAIN_STEPS_PER_S, ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE
+    rates = {p: _train_item("RobustVLA", TrainArgs(dataset="/nowhere/demos", policy=p, method="robustvla", steps=600), [])[0].steps_per_s for p in ("pi0", "openvla")}
+    assert rates == {"pi0": ROBUST_TRAIN_STEPS_PER_S, "openvla": ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE["openvla"]} and rates["openvla"] < rates["pi0"]
