@@ -66,12 +66,14 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 #   at EOS, so the first run's 1.61x is kept.
 # A robust fine-tune of OpenVLA-style (its exact bin search, pixel PGD through the same trunk), in
 # operation: 5,000 steps in 108 min (0.77 steps/s, 06's RobustVLA(OpenVLA-style), 2026-12-24), 1.4x
-# pi0's robust step; the other backbones' robust steps are priced at pi0's. BYOVLA around OpenVLA-style is priced at BYOVLA(pi0)'s episode times the same
-# episode ratio; from its measured parts (a greedy probe 0.148 s against a 0.029 s plain query, 100
-# probed queries per 100 steps against pi0's 10) it costs about 2.1x a BYOVLA(pi0) episode, so
-# this overstates it by about 20% until 06 measures it in operation.
+# pi0's robust step; the other backbones' robust steps are priced at pi0's. BYOVLA around
+# OpenVLA-style, in operation: 200 episodes in 71 min of wall time on 2 workers (06's column, clean
+# and the 9 visual rows, 2026-12-24; 39.5 s of worker time per episode, 0.21 s per step against
+# BYOVLA(pi0)'s 0.22), about 2.8 episodes/min; BYOVLA around another backbone is priced at
+# BYOVLA(pi0)'s episode times that backbone's episode ratio.
 BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 2.15, "openvla": 0.99}
 ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE = {"openvla": 0.77}  # measured in operation (above); others: ROBUST_TRAIN_STEPS_PER_S
+BYOVLA_EPISODES_PER_MIN_BY_BACKBONE = {"openvla": 2.8}  # measured in operation (above); others: byovla_rate()
 BACKBONE_EPISODE_COST = {"pi0": 1.0, "pi0_fast": 1.61, "openvla": 2.57}
 
 
@@ -89,13 +91,21 @@ class Item:
     minutes: float = 0.0  # fixed cost (env building, rendering)
     byovla_episodes: int = 0  # of ``episodes``, those of a BYOVLA policy (its probe makes them about 6x dearer)
     episodes_per_min: float = EVAL_EPISODES_PER_MIN  # the rate of the other episodes (the full scene's is lower)
-    episode_cost: float = 1.0  # every episode's cost as a multiple of a pi0 episode's (BACKBONE_EPISODE_COST)
+    episode_cost: float = 1.0  # the other episodes' cost as a multiple of a pi0 episode's (BACKBONE_EPISODE_COST)
+    byovla_per_min: float = BYOVLA_EPISODES_PER_MIN  # the rate of its BYOVLA episodes (byovla_rate)
 
     @property
     def hours(self) -> float:
         plain = self.episodes - self.byovla_episodes
         return (self.demos / self.demos_per_min + self.steps / self.steps_per_s / 60
-                + self.episode_cost * (plain / self.episodes_per_min + self.byovla_episodes / BYOVLA_EPISODES_PER_MIN) + self.minutes) / 60
+                + self.episode_cost * plain / self.episodes_per_min + self.byovla_episodes / self.byovla_per_min + self.minutes) / 60
+
+
+def byovla_rate(backbone: str = "pi0") -> float:
+    """BYOVLA episodes/min around ``backbone``: measured in operation where
+    :data:`BYOVLA_EPISODES_PER_MIN_BY_BACKBONE` has it, else BYOVLA(pi0)'s rate over the backbone's
+    episode cost (:data:`BACKBONE_EPISODE_COST`)."""
+    return BYOVLA_EPISODES_PER_MIN_BY_BACKBONE.get(backbone, BYOVLA_EPISODES_PER_MIN / BACKBONE_EPISODE_COST[backbone])
 
 
 @dataclass
@@ -188,7 +198,7 @@ def _cells_item(what: str, cfg: SweepConfig, backbone: str = "pi0") -> Item:
     byovla_total = per_policy * sum(1 for p in cfg.policies if p is not None and p.startswith(BYOVLA_PREFIX))
     full_scene = not (cfg.env.fast_visuals and cfg.env.lite)
     return Item(what, f"{complete}/{n_cells} cells complete, {sum(done):,}/{total:,} episodes{untrained}", episodes=total - sum(done),
-                byovla_episodes=byovla_total - byovla_done, episode_cost=BACKBONE_EPISODE_COST[backbone],
+                byovla_episodes=byovla_total - byovla_done, episode_cost=BACKBONE_EPISODE_COST[backbone], byovla_per_min=byovla_rate(backbone),
                 episodes_per_min=FULL_SCENE_EPISODES_PER_MIN if full_scene else EVAL_EPISODES_PER_MIN)
 
 

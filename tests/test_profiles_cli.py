@@ -195,8 +195,13 @@ def test_the_plan_prices_token_head_episodes_and_steps_at_their_measured_cost(ml
     from robustvla.reproduce_plan import BACKBONE_EPISODE_COST, BACKBONE_TRAIN_STEP_COST, TRAIN_STEPS_PER_S, Item, _train_item
     from robustvla.robust.trainer import TrainArgs
 
-    pi0, vla = Item("cells", "missing", episodes=160, byovla_episodes=20), Item("cells", "missing", episodes=160, byovla_episodes=20, episode_cost=BACKBONE_EPISODE_COST["openvla"])
+    pi0, vla = Item("cells", "missing", episodes=160), Item("cells", "missing", episodes=160, episode_cost=BACKBONE_EPISODE_COST["openvla"])
     assert BACKBONE_EPISODE_COST["openvla"] > 1 and vla.hours == pytest.approx(BACKBONE_EPISODE_COST["openvla"] * pi0.hours)
+    # BYOVLA around OpenVLA-style at its rate in operation; around pi0-FAST (never run) at BYOVLA(pi0)'s over the episode ratio
+    from robustvla.reproduce_plan import BYOVLA_EPISODES_PER_MIN, BYOVLA_EPISODES_PER_MIN_BY_BACKBONE, EVAL_EPISODES_PER_MIN, byovla_rate
+    assert byovla_rate("pi0") == BYOVLA_EPISODES_PER_MIN and byovla_rate("openvla") == BYOVLA_EPISODES_PER_MIN_BY_BACKBONE["openvla"]
+    assert byovla_rate("pi0_fast") == pytest.approx(BYOVLA_EPISODES_PER_MIN / BACKBONE_EPISODE_COST["pi0_fast"])
+    assert Item("cells", "missing", episodes=30, byovla_episodes=20, byovla_per_min=byovla_rate("openvla")).hours * 60 == pytest.approx(10 / EVAL_EPISODES_PER_MIN + 20 / BYOVLA_EPISODES_PER_MIN_BY_BACKBONE["openvla"])
     for policy in ("pi0", "pi0_fast", "openvla"):
         item, spec = _train_item("baseline", TrainArgs(dataset="/nowhere/demos", policy=policy, steps=600), [])
         assert spec is None and item.found == "missing" and item.steps_per_s == pytest.approx(TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST[policy])
