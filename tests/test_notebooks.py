@@ -15,13 +15,9 @@ from robustvla.track.rerun_rec import verify_rrd
 
 # slow; and one xdist worker runs them in order: later notebooks use the runs earlier ones made.
 # (Two groups on two workers were tried: two notebook kernels at once oversubscribe the two cores,
-# since each kernel trains and evaluates with its own threads and workers, and ran slower.) The FR5
-# twin's notebooks need nothing the LIBERO ones make (their own demos and runs), so they are a group
-# of their own: the other worker runs them when its other tests are done, instead of idling while
-# the one notebook worker is the long pole (about 2 of its 18 minutes).
+# since each kernel trains and evaluates with its own threads and workers, and ran slower.)
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("notebooks")]
 NOTEBOOKS = list_notebooks()
-OWN_GROUP = {"13_fr5": "fr5", "14_fr5_scaling": "fr5"}  # notebook -> its xdist group beside "notebooks"
 
 
 def test_notebooks_exist_with_parameters_cell():
@@ -311,7 +307,7 @@ def notebooks_store(tmp_path_factory):
     mlflow.set_tracking_uri(before or "")
 
 
-@pytest.mark.parametrize("notebook", [pytest.param(p, id=p.stem, marks=[pytest.mark.xdist_group(OWN_GROUP[p.stem])] if p.stem in OWN_GROUP else []) for p in NOTEBOOKS])
+@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_store):
     """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"
