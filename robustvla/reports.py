@@ -451,12 +451,12 @@ def write_fr5_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profi
     control = made.get("control", FR5_COLUMNS[0])
     stats = fr5_statistics(episodes, control)
     md = out_dir / "fr5.md"
-    md.write_text(fr5_markdown(stats, {**made, "profile": prof.name}, control))
     paths = [md, out_dir / "fig5_fr5.png"]
     fr5_figure(stats, title=f"FR5 twin: tasks {list(prof.fr5_tasks)}, profile {prof.name}").savefig(paths[1], dpi=120)
     spec = made.get("policies", {}).get("RobustVLA", "")
     history = _run_history(out_dir, spec.removeprefix("mlflow:")) if spec.startswith("mlflow:") else None
-    md.write_text(md.read_text().rstrip("\n") + "\n\n" + "\n".join(_fr5_loss_section(history, spec, out_dir, prof.name, paths)) + "\n")
+    loss = _fr5_loss_section(history, spec, out_dir, prof.name, paths)
+    md.write_text(fr5_markdown(stats, {**made, "profile": prof.name}, control).rstrip("\n") + "\n\n" + "\n".join(loss) + "\n")
     _append_cost(md, made)
     return paths
 

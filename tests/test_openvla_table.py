@@ -28,7 +28,7 @@ def _episodes(successes: dict[str, int], rows_of: dict[str, list[str]], n: int =
     for policy, k in successes.items():
         for p in rows_of[policy]:
             for i in range(n):
-                out.append({"policy": policy, "suite": "libero_spatial", "task": 0, "perturbation": p, "index": i, "outcome": "success" if i < k else "failure"})
+                out.append({"policy": policy, "suite": "libero_spatial", "task": 0, "perturbation": p, "index": i, "outcome": "success" if i < k else "failure", "success": i < k})
     return pd.DataFrame(out)
 
 

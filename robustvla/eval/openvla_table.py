@@ -19,7 +19,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from robustvla.eval.stats import COMPARABLE_CLEAN, wilson_interval
+from robustvla.eval.backbones import backbone_summary
+from robustvla.eval.stats import COMPARABLE_CLEAN
 from robustvla.eval.table1_stats import paired_comparisons
 
 #: the paper's appendix Table 7, success (%) per perturbation: (OpenVLA, BYOVLA, RobustVLA)
@@ -56,14 +57,15 @@ def _pooled(episodes: pd.DataFrame, a: str, b: str, rows: list[str]) -> dict | N
 
 
 def _clean_line(episodes: pd.DataFrame, control: str) -> str:
-    """The control's clean success and whether it leaves room for a comparison (its floor)."""
-    clean = episodes[(episodes.policy == control) & (episodes.perturbation == "clean") & (episodes.outcome != "error")]
-    if clean.empty:
+    """The control's clean success and whether it leaves room for a comparison: the backbones'
+    comparability line (:func:`robustvla.eval.backbones.backbone_summary`, below it a floor)."""
+    mine = backbone_summary(episodes[episodes.policy == control])
+    if mine.empty or not mine.clean_episodes.iloc[0]:
         return f"{control} has no finished clean episode yet."
-    k, n = int((clean.outcome == "success").sum()), len(clean)
-    lo, hi = wilson_interval(k, n)
-    line = f"{control} succeeds in {k}/{n} clean episodes ({100 * k / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}])"
-    if k / n < COMPARABLE_CLEAN:
+    r = mine.iloc[0]
+    n = int(r.clean_episodes)
+    line = f"{control} succeeds in {round(r.clean * n)}/{n} clean episodes ({100 * r.clean:.0f}% [{100 * r.clean_low:.0f}, {100 * r.clean_high:.0f}])"
+    if not r.comparable:
         return line + f": **a floor** (below {100 * COMPARABLE_CLEAN:.0f}%), so a perturbation has little to take away and the differences below are read as such."
     return line + f", at or above the {100 * COMPARABLE_CLEAN:.0f}% line below which a backbone is read as a floor."
 
