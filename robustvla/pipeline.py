@@ -184,6 +184,26 @@ def fr5_scaling_demos_path(profile: str | Profile, demos: int, root: str | Path 
     return _demos_path_of(profile, fr5_scaling_demo_config(profile, demos), root)
 
 
+def long_demo_config(profile: str | Profile):
+    """LIBERO-long's demonstrations (the paper's appendix ``fig:long``): ``long_demos_per_task``
+    per task of ``long_tasks`` of ``long_suite``, in the profile's env settings."""
+    from robustvla.data import DemoConfig  # heavy: mujoco
+
+    prof = get_profile(profile)
+    return DemoConfig(suite=prof.long_suite, tasks=prof.long_tasks, episodes=prof.long_demos_per_task, **prof.env_kwargs())
+
+
+def long_policy(profile: str | Profile, method: str, progress: bool = True, seed: int = 0) -> str:
+    """A multi-task pi0 trained from scratch on the LIBERO-long demos (the LIBERO baseline's budget
+    and settings), fine-tuned under Table 1's protocol with ``method`` (``baseline``: the control)."""
+    return _finetuned_on(profile, long_demo_config(profile), method, progress, seed)
+
+
+def long_demos_path(profile: str | Profile, root: str | Path | None = None) -> Path:
+    """Where the profile's LIBERO-long dataset is (or will be), beside the LIBERO one."""
+    return _demos_path_of(profile, long_demo_config(profile), root)
+
+
 def _demos_path_of(profile: str | Profile, cfg, root: str | Path | None = None) -> Path:
     """Where the demonstrations ``cfg`` are (or will be), beside the LIBERO ones."""
     return demos_path(profile, root).parent / cfg.name

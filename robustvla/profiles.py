@@ -83,6 +83,15 @@ class Profile:
     # Fig. 6 (14_fr5_scaling): pi0 and RobustVLA on 25 / 50 / 100 demos of one task (the paper's task 1)
     fr5_scaling_demos: tuple[int, ...] = (25, 50, 100)
     fr5_scaling_task: int = 0  # the FR5 task index (robustvla.envs.fr5.TASKS): 0 is the paper's task 1, the blue bowl
+    # LIBERO-long (15_libero_long, the paper's appendix fig:long): a pi0 from scratch on that suite's
+    # demos, then Table 1's protocol. cpu: the first four tasks of libero_10 with two pick-and-place
+    # subgoals (0, 1, 4, 6); the scripted expert solved 30/30 episodes of its six plannable tasks
+    # (0, 1, 4, 5, 6, 7; 5 is one subgoal, 7 repeats 0's scene), the four in 201 steps on average of
+    # the 520 allowed (seeds 0-4 each, 2026-12-24)
+    long_suite: str = "libero_10"
+    long_tasks: tuple[int, ...] = (0, 1, 4, 6)
+    long_demos_per_task: int = 50
+    long_episodes: int = 5  # paired episodes per (task, row) of Table 1's 18 rows
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -153,6 +162,9 @@ PROFILES: dict[str, Profile] = {
         fr5_trials=1,
         fr5_scaling_demos=(1, 3),  # not fr5_demos_per_task: its own datasets and runs, as at cpu
         fr5_scaling_task=1,
+        long_tasks=(0,),
+        long_demos_per_task=1,
+        long_episodes=1,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them
@@ -192,6 +204,8 @@ PROFILES: dict[str, Profile] = {
         heldout_demos_per_task=10,
         heldout_loss_frames=4096,
         backbone_episodes=50,
+        long_tasks=(0, 1, 4, 5, 6, 7),  # every libero_10 task the scripted expert plans (the other four need a drawer, a knob or a door)
+        long_episodes=50,
     ),
 }
 

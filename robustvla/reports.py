@@ -35,7 +35,9 @@ Committed data, per notebook:
 - ``13_fr5``: ``fr5_episodes.csv`` (one row per trial) and ``fr5_run.json`` -> ``fr5.md`` and ``fig5_fr5.png``;
   with the twin's RobustVLA bundle under ``runs/``, ``fig_fr5_training_loss.png``;
 - ``14_fr5_scaling``: ``fr5_scaling_episodes.csv`` (one row per trial) and ``fr5_scaling_run.json`` ->
-  ``fr5_scaling.md`` and ``fig6_fr5_scaling.png``.
+  ``fr5_scaling.md`` and ``fig6_fr5_scaling.png``;
+- ``15_libero_long``: ``libero_long_episodes.csv`` (one row per episode) and ``libero_long_run.json``
+  -> ``libero_long.md`` and ``fig_long.png``.
 
 ``00_quickstart`` and ``01_perturbations`` draw from the simulator itself and have no committed
 data: a rebuild skips them and says so.
@@ -532,6 +534,32 @@ def _rebuild_fr5(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, FR5_CSV, FR5_RUN, write_fr5_report)
 
 
+LONG_CSV, LONG_RUN = "libero_long_episodes.csv", "libero_long_run.json"
+
+
+def write_libero_long_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """The paper's ``fig:long`` (``fig_long.png``) and ``libero_long.md`` from one row per episode
+    (:func:`robustvla.eval.libero_long.long_rows`), saved beside them with ``made``."""
+    from robustvla.eval.libero_long import LONG_COLUMNS, long_gains, long_markdown, long_rates
+    from robustvla.plots.libero_long import long_figure
+
+    prof = get_profile(profile)
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, episodes, made, LONG_CSV, LONG_RUN)
+    control, robust = made.get("control", LONG_COLUMNS[0]), made.get("robust", LONG_COLUMNS[1])
+    md = out_dir / "libero_long.md"
+    md.write_text(long_markdown(episodes, {**made, "profile": prof.name}, control, robust))
+    _append_cost(md, made)
+    fig = out_dir / "fig_long.png"
+    long_figure(long_rates(episodes), long_gains(episodes, control, robust),
+                title=f"LIBERO-long: {made.get('suite', prof.long_suite)} tasks {made.get('tasks', list(prof.long_tasks))}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
+
+
+def _rebuild_libero_long(out_dir: Path, prof: Profile) -> list[Path]:
+    return _rebuild_episodes(out_dir, prof, LONG_CSV, LONG_RUN, write_libero_long_report)
+
+
 VERSUS_CSV, VERSUS_RUN = "pi0_vs_byovla_episodes.csv", "pi0_vs_byovla_run.json"
 
 
@@ -580,7 +608,7 @@ def _rebuild_inference_speed(out_dir: Path, prof: Profile) -> list[Path]:
 
 REBUILDERS = {"02_noise_sweep": _rebuild_noise_sweep, "03_training_dynamics": _rebuild_training_dynamics, "04_table1": _rebuild_table1, "05_backbones": _rebuild_backbones, "06_openvla_table": _rebuild_openvla_table, "07_robust_sweep": _rebuild_robust_sweep, "08_mixed": _rebuild_mixed, "09_action_eps": _rebuild_action_eps, "10_ucb_ablation": _rebuild_ucb_ablation,
               "11_inference_speed": _rebuild_inference_speed, "12_pi0_vs_byovla": _rebuild_versus, "13_fr5": _rebuild_fr5,
-              "14_fr5_scaling": _rebuild_fr5_scaling}
+              "14_fr5_scaling": _rebuild_fr5_scaling, "15_libero_long": _rebuild_libero_long}
 
 
 def rebuild_from_committed(profile: str | Profile, notebooks: list[str], reports_dir: str | Path | None = None, log=print) -> dict[str, list[Path]]:

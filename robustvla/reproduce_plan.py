@@ -71,6 +71,11 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 # and the 9 visual rows, 2026-12-24; 39.5 s of worker time per episode, 0.21 s per step against
 # BYOVLA(pi0)'s 0.22), about 2.8 episodes/min; BYOVLA around another backbone is priced at
 # BYOVLA(pi0)'s episode times that backbone's episode ratio.
+# LIBERO-long (15_libero_long), estimated, not yet measured in operation: the scripted expert's
+# libero_10 episodes are 201 steps on average on the cpu profile's four tasks (20 episodes, no
+# rendering, 2026-12-24) against 93 on libero_spatial (18,564 frames in 200 demos), so its demos
+# and episodes are priced at 2.2x a libero_spatial one's (a failed long episode runs to 520 steps, a spatial one to 280: 1.9x).
+LONG_EPISODE_COST = 2.2
 BACKBONE_TRAIN_STEP_COST = {"pi0": 1.0, "pi0_fast": 2.15, "openvla": 0.99}
 ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE = {"openvla": 0.77}  # measured in operation (above); others: ROBUST_TRAIN_STEPS_PER_S
 BYOVLA_EPISODES_PER_MIN_BY_BACKBONE = {"openvla": 2.8}  # measured in operation (above); others: byovla_rate()
@@ -399,6 +404,26 @@ def _fr5_scaling_items(prof: Profile, runs: list) -> list[Item]:
     return items
 
 
+def _long_items(prof: Profile, runs: list) -> list[Item]:
+    """The paper's fig:long: the LIBERO-long demos, a pi0 from scratch on them, its control and
+    RobustVLA fine-tunes, and both on Table 1's rows, each priced at :data:`LONG_EPISODE_COST`."""
+    from robustvla.eval.libero_long import LONG_COLUMNS, long_config
+
+    cfg = pipeline.long_demo_config(prof)
+    path = pipeline.long_demos_path(prof)
+    done = (path / MANIFEST).exists()
+    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=DEMO_EPISODES_PER_MIN / LONG_EPISODE_COST)]
+    base_item, base = _train_item("LIBERO-long pi0 from scratch", pipeline.train_args(prof, path), runs)
+    items.append(base_item)
+    specs = []
+    for label, method in zip(LONG_COLUMNS, ("baseline", "robustvla")):
+        item, spec = _finetune_item(prof, path, base, runs, f"LIBERO-long {label}", method, prof.table1_seeds[0])
+        items.append(item)
+        specs.append(spec)
+    cells = _cells_item("LIBERO-long episodes (Table 1's rows)", _sweep(lambda p: long_config(prof, p), specs))
+    return items + [dataclasses.replace(cells, episode_cost=LONG_EPISODE_COST)]
+
+
 def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[NotebookPlan]:
     """What each notebook (default: all) needs at ``profile``, and what of it exists."""
     prof = get_profile(profile)
@@ -424,6 +449,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     plans["12_pi0_vs_byovla"] = [demos, base_item, mixed[2], Item("pi0 and BYOVLA cells", "Table 1's own (04_table1 lists them)")]
     plans["13_fr5"] = _fr5_items(prof, runs)
     plans["14_fr5_scaling"] = _fr5_scaling_items(prof, runs)
+    plans["15_libero_long"] = _long_items(prof, runs)
     chosen = notebooks or list(plans)
     return [NotebookPlan(nb, plans[nb]) for nb in chosen if nb in plans]
 

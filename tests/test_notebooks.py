@@ -255,6 +255,23 @@ def _check_fr5_scaling(out, prof):
     assert (out / "fr5_scaling.md").read_text() == report
 
 
+def _check_libero_long(out, prof):
+    from robustvla.eval.libero_long import LONG_COLUMNS
+
+    eps = pd.read_csv(out / "libero_long_episodes.csv")
+    assert list(dict.fromkeys(eps.policy)) == list(LONG_COLUMNS) and set(eps.suite) == {prof.long_suite} and set(eps.task) == set(prof.long_tasks)
+    assert len(eps) == 2 * 18 * len(prof.long_tasks) * prof.long_episodes and eps.spec.nunique() == 2  # two fine-tunes of one LIBERO-long pi0
+    assert (eps.groupby(["perturbation", "task", "index"]).seed.nunique() == 1).all()  # paired
+    report = (out / "libero_long.md").read_text()
+    assert "## Against the paper" in report and "| observation | 6 |" in report and "+39.93 pts |" in report and "| all | 17 |" in report
+    assert "## The two fine-tunes" in report and "libero_10" in report and "## Cost of this run" in report
+    rows = _table_rows(report.split("## The table")[1].split("\n## ")[0])
+    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |")
+    assert (out / "fig_long.png").stat().st_size > 1000
+    _rebuild(prof, "15_libero_long", out)
+    assert (out / "libero_long.md").read_text() == report
+
+
 def _check_pi0_vs_byovla(out, prof):
     eps = pd.read_csv(out / "pi0_vs_byovla_episodes.csv")
     assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == 18 * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
@@ -282,7 +299,7 @@ def _check_inference_speed(out, prof):
 CHECKS = {"00_quickstart": _check_quickstart, "01_perturbations": _check_perturbations, "02_noise_sweep": _check_noise_sweep,
           "03_training_dynamics": _check_training_dynamics, "04_table1": _check_table1, "05_backbones": _check_backbones, "06_openvla_table": _check_openvla_table, "07_robust_sweep": _check_robust_sweep, "08_mixed": _check_mixed, "09_action_eps": _check_action_eps, "10_ucb_ablation": _check_ucb_ablation,
           "11_inference_speed": _check_inference_speed, "12_pi0_vs_byovla": _check_pi0_vs_byovla, "13_fr5": _check_fr5,
-          "14_fr5_scaling": _check_fr5_scaling}
+          "14_fr5_scaling": _check_fr5_scaling, "15_libero_long": _check_libero_long}
 
 
 def test_every_notebook_has_its_output_check():

@@ -129,7 +129,7 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     monkeypatch.setenv("ROBUSTVLA_RESULTS", str(tmp_path / "results"))
     assert main(["reproduce", "--profile", "smoke", "--plan"]) == 0
     out = capsys.readouterr().out
-    for nb in ("00_quickstart", "01_perturbations", "02_noise_sweep", "03_training_dynamics", "04_table1", "05_backbones", "06_openvla_table", "07_robust_sweep", "08_mixed", "09_action_eps", "10_ucb_ablation", "11_inference_speed", "12_pi0_vs_byovla", "13_fr5", "14_fr5_scaling"):
+    for nb in ("00_quickstart", "01_perturbations", "02_noise_sweep", "03_training_dynamics", "04_table1", "05_backbones", "06_openvla_table", "07_robust_sweep", "08_mixed", "09_action_eps", "10_ucb_ablation", "11_inference_speed", "12_pi0_vs_byovla", "13_fr5", "14_fr5_scaling", "15_libero_long"):
         assert f"\n{nb}: about " in out
     assert "demos libero_spatial_t0_2ep_64px_fast_s0: missing; to do: 2 demo episodes" in out
     assert "train baseline (baseline, 20 steps): missing; to do: 20 training steps" in out
@@ -137,8 +137,8 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     # 18 rows x 1 task x 1 episode each; every fine-tune after the baseline (BYOVLA trains nothing)
     # 03 lists RobustVLA at both seeds and w/o UCB again (Table 1's own runs); 07, 08 and 11 list pi0 and RobustVLA again, 12 pi0; 09 pi0 and its three RobustVLA eps models;
     # 05 the three backbones' controls, 06 OpenVLA-style's control and RobustVLA, 02 pi0's and OpenVLA-style's controls,
-    # 13 the FR5 pi0's control and RobustVLA, 14 both at each of the two demo counts; 10 pi0, RobustVLA and the three UCB variants
-    assert out.count("fine-tune (") == 5 + 3 + 2 + 2 + 2 + 1 + 4 + 3 + 2 + 2 + 2 + 4 + 5 and "train exp_coef=1.5 fine-tune (robustvla, 4 steps)" in out and "train eps=0.03 fine-tune" not in out and "train RobustVLA (seed 1) fine-tune (robustvla, 4 steps)" in out
+    # 13 the FR5 pi0's control and RobustVLA, 14 both at each of the two demo counts; 10 pi0, RobustVLA and the three UCB variants; 15 LIBERO-long's control and RobustVLA
+    assert out.count("fine-tune (") == 5 + 3 + 2 + 2 + 2 + 1 + 4 + 3 + 2 + 2 + 2 + 4 + 5 + 2 and "train exp_coef=1.5 fine-tune (robustvla, 4 steps)" in out and "train eps=0.03 fine-tune" not in out and "train RobustVLA (seed 1) fine-tune (robustvla, 4 steps)" in out
     assert "train eps=0.015 fine-tune (robustvla, 4 steps)" in out and "held-out demos libero_spatial_t0_1ep_64px_fast_s1: missing" in out
     assert "mixed-perturbation cells: 0/3 cells complete, 0/3 episodes (3 policies not trained yet)" in out
     assert "Table 1 cells at 1 paired episodes per (task, row): 0/108 cells complete, 0/108 episodes (6 policies not trained yet)" in out
@@ -155,7 +155,10 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert scenes[FULL_LABEL].hours * 60 == pytest.approx(scenes[FULL_LABEL].episodes / FULL_SCENE_EPISODES_PER_MIN) and scenes[FULL_LABEL].episodes == 3
     # the fine-tunes 07, 08, 09, 11 and 12 share with 04_table1 counted once; 09 adds two eps models and the held-out demos,
     # 05 and 06 two backbone baselines (20 steps) with their controls and RobustVLA(OpenVLA-style) (4 steps)
-    assert "total: 9 demo episodes, 196 training steps and 356 evaluation episodes to compute" in out  # 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
+    # 15: its own libero_10 demo (1), a pi0 from scratch (20 steps) and two fine-tunes (4 each), 2 x 18 episodes at the long episode's price
+    assert "demos libero_10_t0_1ep_64px_fast_s0: missing; to do: 1 demo episodes" in out and "train LIBERO-long RobustVLA fine-tune (robustvla, 4 steps): missing (after the baseline)" in out
+    assert "LIBERO-long episodes (Table 1's rows): 0/36 cells complete, 0/36 episodes (2 policies not trained yet)" in out
+    assert "total: 10 demo episodes, 224 training steps and 392 evaluation episodes to compute" in out  # 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
     assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
