@@ -243,6 +243,14 @@ def test_byovla_around_a_small_pi0_runs_through_the_harness_and_records_its_edit
     finally:
         harness._close_cached_envs()
     assert ep["outcome"] == "failure" and ep["length"] == 5 and ep["n_queries"] == 1, ep.get("traceback")
+    assert ep["byovla_queries"] == 1 and ep["byovla_forward_passes"] >= 2 and {"byovla_edits", "byovla_sensitive_regions"} <= set(ep)
+    # in lockstep (the sweeps' path: envs_per_worker above 1) each episode keeps its own counts too
+    block = Cell(spec, harness.policy_version(spec), "libero_spatial", 0, "clean", episodes=2, env=EnvSettings(resolution=RES, n_action_steps=5, max_steps=5, envs_per_worker=2))
+    try:
+        eps = harness.run_episode_block(block.to_params(), (0, 1), (None, None))
+    finally:
+        harness._close_cached_envs()
+    assert [e["byovla_queries"] for e in eps] == [1, 1] and all(e["byovla_forward_passes"] >= 2 and "byovla_edits" in e for e in eps), [e.get("traceback") for e in eps]
     verify_rrd(path)
     printed = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "print", str(path)], capture_output=True, text=True, check=True).stdout
     assert all(f" - {e} - " in printed for e in ("/cameras/image/sensitive", "/intervention/forward_passes", "/intervention/log"))

@@ -392,6 +392,9 @@ def run_episode_block(cell_params: dict, indices: tuple[int, ...], record_paths:
             out.update(res.summary())
             out["outcome"] = "success" if res.success else "failure"
             out.update(getattr(envs[slot].unwrapped, "timers", {}))
+            counters = getattr(policy, "episode_counters", None)  # per-episode policies (BYOVLA's edits); a batched runner keeps none
+            if callable(counters):
+                out.update(counters(slot))
             out["actions_digest"] = hashlib.sha256(np.round(np.asarray(res.actions, np.float64), 6).tobytes()).hexdigest()[:16]
         out.setdefault("perturbations", cell.perturbation)
     return outs

@@ -93,6 +93,11 @@ class PerEpisodePolicies:
     def select_chunks(self, observations: dict[int, dict]) -> dict[int, np.ndarray]:
         return {s: self.policies[s].select_chunk(obs) for s, obs in sorted(observations.items())}
 
+    def episode_counters(self, slot: int) -> dict[str, int]:
+        """The counts of the episode in ``slot`` that its policy keeps (BYOVLA's queries, edits,
+        sensitive regions: ``episode_counters``), as a one-episode rollout records them."""
+        return dict(getattr(self.policies[slot], "episode_counters", {}))
+
 
 class _Episode:
     """One episode's state in a lockstep run: the steps of :func:`robustvla.eval.rollout.rollout`."""
