@@ -91,7 +91,8 @@ class Profile:
     long_suite: str = "libero_10"
     long_tasks: tuple[int, ...] = (0, 1, 4, 6)
     long_demos_per_task: int = 50
-    long_episodes: int = 5  # paired episodes per (task, row) of Table 1's 18 rows
+    long_episodes: int = 5  # paired episodes per (task, row)
+    long_perturbations: tuple[str, ...] = ("all",)  # its rows: Table 1's (clean + the 17); smoke: clean + one per modality
     extra: dict = field(default_factory=dict)
 
     def replace(self, **changes) -> "Profile":
@@ -165,6 +166,7 @@ PROFILES: dict[str, Profile] = {
         long_tasks=(0,),
         long_demos_per_task=1,
         long_episodes=1,
+        long_perturbations=("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),  # CI time: Table 1's smoke runs all 18
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

@@ -406,7 +406,7 @@ def _fr5_scaling_items(prof: Profile, runs: list) -> list[Item]:
 
 def _long_items(prof: Profile, runs: list) -> list[Item]:
     """The paper's fig:long: the LIBERO-long demos, a pi0 from scratch on them, its control and
-    RobustVLA fine-tunes, and both on Table 1's rows, each priced at :data:`LONG_EPISODE_COST`."""
+    RobustVLA fine-tunes, and both on its rows (cpu: Table 1's), priced at :data:`LONG_EPISODE_COST`."""
     from robustvla.eval.libero_long import LONG_COLUMNS, long_config
 
     cfg = pipeline.long_demo_config(prof)
@@ -420,7 +420,7 @@ def _long_items(prof: Profile, runs: list) -> list[Item]:
         item, spec = _finetune_item(prof, path, base, runs, f"LIBERO-long {label}", method, prof.table1_seeds[0])
         items.append(item)
         specs.append(spec)
-    cells = _cells_item("LIBERO-long episodes (Table 1's rows)", _sweep(lambda p: long_config(prof, p), specs))
+    cells = _cells_item("LIBERO-long episodes", _sweep(lambda p: long_config(prof, p), specs))
     return items + [dataclasses.replace(cells, episode_cost=LONG_EPISODE_COST)]
 
 

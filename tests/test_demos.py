@@ -19,10 +19,15 @@ def tiny_config(**kw) -> DemoConfig:
     return DemoConfig(**{**base, **kw})
 
 
+TWO_TASKS = dict(tasks=(0, 1), episodes=1)  # the module's dataset: one episode of each of two tasks
+
+
 @pytest.fixture(scope="module")
 def two_episode_dataset(tmp_path_factory):
+    """One episode of each of two tasks, generated in one process (the two-worker test compares
+    its own build against this one)."""
     root = tmp_path_factory.mktemp("demos")
-    return generate_demos(tiny_config(), root=root, progress=False), root
+    return generate_demos(tiny_config(**TWO_TASKS), root=root, progress=False, workers=1), root
 
 
 def test_two_episode_dataset_round_trips_through_lerobot(two_episode_dataset):
@@ -46,9 +51,9 @@ def test_two_episode_dataset_round_trips_through_lerobot(two_episode_dataset):
 def test_complete_dataset_is_reused_never_overwritten(two_episode_dataset):
     path, root = two_episode_dataset
     stamp = (path / D.MANIFEST).stat().st_mtime_ns
-    assert generate_demos(tiny_config(), root=root, progress=False) == path
+    assert generate_demos(tiny_config(**TWO_TASKS), root=root, progress=False) == path
     assert (path / D.MANIFEST).stat().st_mtime_ns == stamp
-    other = tiny_config(dart_sigma=0.3)
+    other = tiny_config(**TWO_TASKS, dart_sigma=0.3)
     assert other.name == path.name  # same folder name, other settings
     with pytest.raises(DatasetError, match="never overwritten"):
         generate_demos(other, root=root, progress=False)
@@ -218,12 +223,11 @@ def test_unwritable_data_dir_fails_clearly(tmp_path):
         generate_demos(tiny_config(), root=blocker / "demos", progress=False)
 
 
-def test_two_workers_write_the_same_dataset_as_one(tmp_path):
+def test_two_workers_write_the_same_dataset_as_one(two_episode_dataset, tmp_path):
     """The expert and rendering phases split over processes by task give the same dataset:
     every episode is seeded by its task and attempt, whichever process runs it."""
-    cfg = tiny_config(tasks=(0, 1), episodes=1)
-    one_path = generate_demos(cfg, root=tmp_path / "one", progress=False, workers=1)
-    two_path = generate_demos(cfg, root=tmp_path / "two", progress=False, workers=2)
+    one_path, _ = two_episode_dataset  # built by one process
+    two_path = generate_demos(tiny_config(**TWO_TASKS), root=tmp_path / "two", progress=False, workers=2)
     one, two = verify_dataset(one_path), verify_dataset(two_path)
     assert two["episodes"] == one["episodes"] == ["task00_seed0", "task01_seed100000"] and two["frames"] == one["frames"]
     assert {t: s["attempts"] for t, s in two["expert_stats"].items()} == {t: s["attempts"] for t, s in one["expert_stats"].items()}

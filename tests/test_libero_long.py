@@ -64,6 +64,6 @@ def test_the_plan_prices_long_episodes_and_demos_at_the_long_episodes_cost(tmp_p
     items = _long_items(PROFILES["smoke"], [])
     demos, cells = items[0], items[-1]
     assert demos.demos == 1 and demos.demos_per_min == pytest.approx(DEMO_EPISODES_PER_MIN / LONG_EPISODE_COST)
-    assert cells.episodes == 2 * 18 and cells.episode_cost == LONG_EPISODE_COST
+    assert cells.episodes == 2 * len(PROFILES["smoke"].long_perturbations) and cells.episode_cost == LONG_EPISODE_COST
     assert [it.what for it in items[1:4]] == ["train LIBERO-long pi0 from scratch (baseline, 20 steps)", "train LIBERO-long pi0 fine-tune (baseline, 4 steps)",
                                               "train LIBERO-long RobustVLA fine-tune (robustvla, 4 steps)"]

@@ -16,8 +16,13 @@ from robustvla.track.rerun_rec import verify_rrd
 # slow; and one xdist worker runs them in order: later notebooks use the runs earlier ones made.
 # (Two groups on two workers were tried: two notebook kernels at once oversubscribe the two cores,
 # since each kernel trains and evaluates with its own threads and workers, and ran slower.)
+# 15_libero_long needs nothing the others make (its own suite, demos and runs) and is a group of
+# its own, collected after "notebooks": the other worker, free while the notebook worker is the
+# long pole, takes it (the FR5 twin's two, as a group of their own, gained nothing: 1,122 s
+# against 1,117 s of pytest from a fresh clone).
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("notebooks")]
 NOTEBOOKS = list_notebooks()
+OWN_GROUP = {"15_libero_long": "libero_long"}  # notebook -> its xdist group beside "notebooks"
 
 
 def test_notebooks_exist_with_parameters_cell():
@@ -259,14 +264,15 @@ def _check_libero_long(out, prof):
     from robustvla.eval.libero_long import LONG_COLUMNS
 
     eps = pd.read_csv(out / "libero_long_episodes.csv")
+    rows = list(prof.long_perturbations)  # smoke: clean and one row per modality
     assert list(dict.fromkeys(eps.policy)) == list(LONG_COLUMNS) and set(eps.suite) == {prof.long_suite} and set(eps.task) == set(prof.long_tasks)
-    assert len(eps) == 2 * 18 * len(prof.long_tasks) * prof.long_episodes and eps.spec.nunique() == 2  # two fine-tunes of one LIBERO-long pi0
+    assert set(eps.perturbation) == set(rows) and len(eps) == 2 * len(rows) * len(prof.long_tasks) * prof.long_episodes and eps.spec.nunique() == 2  # two fine-tunes of one LIBERO-long pi0
     assert (eps.groupby(["perturbation", "task", "index"]).seed.nunique() == 1).all()  # paired
     report = (out / "libero_long.md").read_text()
-    assert "## Against the paper" in report and "| observation | 6 |" in report and "+39.93 pts |" in report and "| all | 17 |" in report
+    assert "## Against the paper" in report and "| observation | 1 |" in report and "+39.93 pts |" in report and f"| all | {len(rows) - 1} |" in report
     assert "## The two fine-tunes" in report and "libero_10" in report and "## Cost of this run" in report
-    rows = _table_rows(report.split("## The table")[1].split("\n## ")[0])
-    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |")
+    table = _table_rows(report.split("## The table")[1].split("\n## ")[0])
+    assert len(table) == len(rows) + 4 + 1 and table[0].startswith("| clean |")  # the rows, each modality's average, all
     assert (out / "fig_long.png").stat().st_size > 1000
     _rebuild(prof, "15_libero_long", out)
     assert (out / "libero_long.md").read_text() == report
@@ -324,7 +330,7 @@ def notebooks_store(tmp_path_factory):
     mlflow.set_tracking_uri(before or "")
 
 
-@pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+@pytest.mark.parametrize("notebook", [pytest.param(p, id=p.stem, marks=[pytest.mark.xdist_group(OWN_GROUP[p.stem])] if p.stem in OWN_GROUP else []) for p in NOTEBOOKS])
 def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_store):
     """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"

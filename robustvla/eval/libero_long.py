@@ -5,8 +5,9 @@ The policies: a multi-task pi0 trained from scratch on the scripted expert's dem
 profile's ``long_tasks`` of ``long_suite`` (libero_10, LIBERO-long; :func:`robustvla.pipeline.long_policy`,
 the LIBERO baseline's budget and settings), fine-tuned under Table 1's protocol with the clean
 objective (the control, "pi0") and with RobustVLA, at the profile's first training seed. Both meet
-clean and the 17 perturbations at their paper defaults, ``long_episodes`` paired episodes per
-(task, row): episode ``i`` of a (task, row) has the same init state and seed for both.
+clean and the 17 perturbations at their paper defaults (the profile's ``long_perturbations``),
+``long_episodes`` paired episodes per (task, row): episode ``i`` of a (task, row) has the same
+init state and seed for both.
 
 The paper reports RobustVLA's gain on LIBERO-long per modality (:data:`PAPER_LONG_GAIN`: action +8.0,
 observation +39.93, environment +12.0, instruction +4.33 points) and +19.61 on average, over
@@ -47,11 +48,13 @@ def long_policies(profile, progress: bool = True) -> dict[str, str]:
 
 
 def long_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
-    """Clean + the 17 at their paper defaults on the profile's LIBERO-long tasks, ``episodes``
-    (default ``long_episodes``) per (task, row); episodes run to the suite's own step limit."""
+    """The profile's ``long_perturbations`` (cpu: clean + the 17 at their paper defaults) on its
+    LIBERO-long tasks, ``episodes`` (default ``long_episodes``) per (task, row); episodes run to
+    the suite's own step limit."""
     prof = get_profile(profile)
     return SweepConfig.from_dict({**profile_sweep_defaults(prof), "suite": prof.long_suite, "tasks": list(prof.long_tasks), "policies": list(policies),
-                                  "perturbations": ["all"], "episodes": episodes or prof.long_episodes, "workers": workers or prof.workers, "record_episodes": 0})
+                                  "perturbations": list(prof.long_perturbations), "episodes": episodes or prof.long_episodes, "workers": workers or prof.workers,
+                                  "record_episodes": 0})
 
 
 def long_rows(root, cfg: SweepConfig, labels: dict[str, str]) -> pd.DataFrame:
