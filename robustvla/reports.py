@@ -216,6 +216,17 @@ def _append_cost(md: Path, made: dict) -> None:
         md.write_text(md.read_text().rstrip("\n") + "\n" + "\n".join(lines) + "\n")
 
 
+def _write_page(out_dir: Path, made: dict, page: str, text: str, figure_name: str, figure) -> list[Path]:
+    """A report's page ``page`` (``text``, then its cost section) and ``figure`` saved as
+    ``figure_name``, both in ``out_dir``: [page, figure]."""
+    md = out_dir / page
+    md.write_text(text)
+    _append_cost(md, made)
+    fig = out_dir / figure_name
+    figure.savefig(fig, dpi=120)
+    return [md, fig]
+
+
 def read_committed_csv(path: Path, **kwargs) -> pd.DataFrame:
     """A report's committed table, its floats read back exactly (pandas' default parser can move
     the last digit, and a rebuild that saved the table again would then rewrite committed data)."""
@@ -247,12 +258,8 @@ def write_mixed_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Pro
     _save_episodes(out_dir, episodes, made, MIXED_CSV, MIXED_RUN)
     control = made.get("control", MIXED_COLUMNS[0])
     stats = mixed_statistics(episodes, control)
-    md = out_dir / "mixed.md"
-    md.write_text(mixed_markdown(stats, prof, made.get("command", "?"), made.get("machine", "?"), control))
-    _append_cost(md, made)
-    fig = out_dir / "fig4c_mixed.png"
-    mixed_figure(stats, control, paper_gain=PAPER_GAIN, title=f"Mixed perturbations: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "mixed.md", mixed_markdown(stats, prof, made.get("command", "?"), made.get("machine", "?"), control), "fig4c_mixed.png",
+                       mixed_figure(stats, control, paper_gain=PAPER_GAIN, title=f"Mixed perturbations: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}"))
 
 
 def _rebuild_mixed(out_dir: Path, prof: Profile) -> list[Path]:
@@ -275,12 +282,8 @@ def write_robust_sweep_report(episodes: pd.DataFrame, out_dir: Path, profile: st
     control, treated = made.get("control", ROBUST_SWEEP_COLUMNS[0]), made.get("treated", ROBUST_SWEEP_COLUMNS[1])
     gains = paired_gains(episodes, control, treated)
     tests = robust_sweep_tests(episodes, control, treated)
-    md = out_dir / "robust_sweep.md"
-    md.write_text(robust_sweep_markdown(gains, tests, prof, made.get("command", "?"), made.get("machine", "?"), control, treated))
-    _append_cost(md, made)
-    fig = out_dir / "fig_robust_sweep.png"
-    robust_sweep_figure(gains, control, treated, title=f"{control} vs {treated} under varying noise: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "robust_sweep.md", robust_sweep_markdown(gains, tests, prof, made.get("command", "?"), made.get("machine", "?"), control, treated),
+                       "fig_robust_sweep.png", robust_sweep_figure(gains, control, treated, title=f"{control} vs {treated} under varying noise: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}"))
 
 
 def _rebuild_robust_sweep(out_dir: Path, prof: Profile) -> list[Path]:
@@ -305,12 +308,8 @@ def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str 
     success = eps_success_table(episodes)
     points = eps_points(success, losses)
     corr = loss_success_correlation(points)
-    md = out_dir / "action_eps.md"
-    md.write_text(eps_markdown(success, points, corr, prof, made))
-    _append_cost(md, made)
-    fig = out_dir / "fig_loss_success.png"
-    loss_success_figure(points, corr, title=f"Loss vs action success: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "action_eps.md", eps_markdown(success, points, corr, prof, made), "fig_loss_success.png",
+                       loss_success_figure(points, corr, title=f"Loss vs action success: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}"))
 
 
 def _rebuild_action_eps(out_dir: Path, prof: Profile) -> list[Path]:
@@ -332,12 +331,8 @@ def write_ucb_ablation_report(episodes: pd.DataFrame, out_dir: Path, profile: st
     out_dir = Path(out_dir)
     _save_episodes(out_dir, episodes, made, UCB_CSV, UCB_RUN)
     success = ucb_success_table(episodes)
-    md = out_dir / "ucb_ablation.md"
-    md.write_text(ucb_markdown(success, ucb_versus_robust(episodes), prof, made))
-    _append_cost(md, made)
-    fig = out_dir / "fig_ucb_ablation.png"
-    ucb_ablation_figure(success, paper_value, title=f"UCB ablation: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "ucb_ablation.md", ucb_markdown(success, ucb_versus_robust(episodes), prof, made), "fig_ucb_ablation.png",
+                       ucb_ablation_figure(success, paper_value, title=f"UCB ablation: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}"))
 
 
 def _rebuild_ucb_ablation(out_dir: Path, prof: Profile) -> list[Path]:
@@ -518,12 +513,8 @@ def write_fr5_scaling_report(episodes: pd.DataFrame, out_dir: Path, profile: str
     out_dir = Path(out_dir)
     _save_episodes(out_dir, episodes, made, FR5_SCALING_CSV, FR5_SCALING_RUN)
     stats = scaling_statistics(episodes)
-    md = out_dir / "fr5_scaling.md"
-    md.write_text(scaling_markdown(stats, {**made, "profile": prof.name}))
-    _append_cost(md, made)
-    fig = out_dir / "fig6_fr5_scaling.png"
-    fr5_scaling_figure(stats, title=f"FR5 twin, task {made.get('task', '?')}: more demonstrations, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "fr5_scaling.md", scaling_markdown(stats, {**made, "profile": prof.name}), "fig6_fr5_scaling.png",
+                       fr5_scaling_figure(stats, title=f"FR5 twin, task {made.get('task', '?')}: more demonstrations, profile {prof.name}"))
 
 
 def _rebuild_fr5_scaling(out_dir: Path, prof: Profile) -> list[Path]:
@@ -547,13 +538,9 @@ def write_libero_long_report(episodes: pd.DataFrame, out_dir: Path, profile: str
     out_dir = Path(out_dir)
     _save_episodes(out_dir, episodes, made, LONG_CSV, LONG_RUN)
     control, robust = made.get("control", LONG_COLUMNS[0]), made.get("robust", LONG_COLUMNS[1])
-    md = out_dir / "libero_long.md"
-    md.write_text(long_markdown(episodes, {**made, "profile": prof.name}, control, robust))
-    _append_cost(md, made)
-    fig = out_dir / "fig_long.png"
-    long_figure(long_rates(episodes), long_gains(episodes, control, robust),
-                title=f"LIBERO-long: {made.get('suite', prof.long_suite)} tasks {made.get('tasks', list(prof.long_tasks))}, profile {prof.name}").savefig(fig, dpi=120)
-    return [md, fig]
+    return _write_page(out_dir, made, "libero_long.md", long_markdown(episodes, {**made, "profile": prof.name}, control, robust), "fig_long.png",
+                       long_figure(long_rates(episodes), long_gains(episodes, control, robust),
+                                   title=f"LIBERO-long: {made.get('suite', prof.long_suite)} tasks {made.get('tasks', list(prof.long_tasks))}, profile {prof.name}"))
 
 
 def _rebuild_libero_long(out_dir: Path, prof: Profile) -> list[Path]:
