@@ -28,6 +28,7 @@ import pandas as pd
 from robustvla.eval.fr5_eval import floor_note
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.eval.table1 import paired_table_from_episodes, table1_markdown, table1_verdict, training_markdown
+from robustvla.eval.stats import points_text
 from robustvla.eval.table1_stats import paired_comparisons
 from robustvla.perturbations import MODALITIES
 from robustvla.profiles import get_profile
@@ -94,7 +95,7 @@ def long_markdown(eps: pd.DataFrame, made: dict, control: str = LONG_COLUMNS[0],
     gains = long_gains(eps, control, robust)
     lines += [f"| modality | pairs | {robust} - {control} here (paired, 95% interval) | McNemar p | the paper (libero_10, 10 tasks) |", "|---|---|---|---|---|"]
     for r in gains.itertuples():
-        here = "not evaluated yet" if not r.pairs else f"{100 * r.diff:+.1f} pts [{100 * r.low:+.1f}, {100 * r.high:+.1f}]"
+        here = "not evaluated yet" if not r.pairs else points_text(r.diff, r.low, r.high)
         p = "-" if not r.pairs else f"{r.p:.2g}"
         lines.append(f"| {r.modality} | {int(r.pairs)} | {here} | {p} | {r.paper:+.2f} pts |")
     lines += ["", f"The paper's average, {PAPER_LONG_AVERAGE:+.2f} pts, is its own; the plain mean of its four modality gains is "

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from robustvla.eval.backbones import backbone_summary
-from robustvla.eval.stats import COMPARABLE_CLEAN
+from robustvla.eval.stats import COMPARABLE_CLEAN, points_text
 from robustvla.eval.table1_stats import paired_comparisons
 
 #: the paper's appendix Table 7, success (%) per perturbation: (OpenVLA, BYOVLA, RobustVLA)
@@ -89,7 +89,7 @@ def openvla_verdict(episodes: pd.DataFrame, columns: tuple[str, str, str], byovl
         if d is None:
             lines.append(f"| {b} - {a} | {where} ({len(rows)}) | 0 | not evaluated yet | - | {paper:+.1f} pts |")
             continue
-        lines.append(f"| {b} - {a} | {where} ({len(rows)}) | {int(d['pairs'])} | {100 * d['diff']:+.1f} pts [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}] "
+        lines.append(f"| {b} - {a} | {where} ({len(rows)}) | {int(d['pairs'])} | {points_text(d['diff'], d['low'], d['high'])} "
                      f"| {d['p']:.2g} | {paper:+.1f} pts |")
     lines += ["", f"The paper's headline differences are over all 17 perturbations with BYOVLA on every row: RobustVLA "
               f"{paper_mean('RobustVLA') - paper_mean('OpenVLA'):+.1f} pts over OpenVLA and {paper_mean('RobustVLA') - paper_mean('BYOVLA'):+.1f} over BYOVLA "

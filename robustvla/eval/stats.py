@@ -89,3 +89,18 @@ def paired_proportion_difference(a: np.ndarray, b: np.ndarray, z: float = Z95) -
     low = d - math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2))
     high = d + math.sqrt(max(0.0, (u1 - p1) ** 2 - 2 * phi * (u1 - p1) * (p2 - l2) + (p2 - l2) ** 2))
     return {"diff": d, "ci_low": max(-1.0, low), "ci_high": min(1.0, high), "n": n}
+
+
+def points(x: float | None) -> str:
+    """A difference of proportions in signed points, one decimal (``-`` when missing)."""
+    return "-" if x is None or math.isnan(x) else f"{100 * x:+.1f}"
+
+
+def points_text(diff: float, low: float, high: float) -> str:
+    """A difference of proportions and its interval in points, as the reports print it.
+
+    >>> points_text(0.05, -0.031, 0.122)
+    '+5.0 pts [-3.1, +12.2]'
+    """
+    return f"{points(diff)} pts [{points(low)}, {points(high)}]"
+

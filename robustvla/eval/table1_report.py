@@ -9,13 +9,10 @@ import math
 
 import pandas as pd
 
+from robustvla.eval.stats import points as _pts, points_text
 from robustvla.eval.table1_stats import Table1Statistics
 
 ALPHA = 0.05
-
-
-def _pts(x: float) -> str:
-    return "-" if x is None or math.isnan(x) else f"{100 * x:+.1f}"
 
 
 def _rate(rate: float, lo: float, hi: float) -> str:
@@ -28,7 +25,7 @@ def _p(p: float) -> str:
 
 def _diff(r) -> str:
     """``+5.0 pts [-3.1, +12.2]`` of a paired_comparisons row."""
-    return "-" if not r.pairs else f"{_pts(r['diff'])} pts [{_pts(r.low)}, {_pts(r.high)}]"
+    return "-" if not r.pairs else points_text(r["diff"], r.low, r.high)
 
 
 def _pooled(stats: Table1Statistics, b: str, kind: str = "all"):

@@ -25,6 +25,7 @@ import pandas as pd
 from robustvla import perturbations as P
 from robustvla.eval.action_eps import eps_config, eps_episode_rows, eps_success_table
 from robustvla.eval.sweep import SweepConfig
+from robustvla.eval.stats import points_text
 from robustvla.eval.table1_stats import paired_comparisons
 from robustvla.profiles import get_profile
 
@@ -125,7 +126,7 @@ def ucb_markdown(success: pd.DataFrame, versus: pd.DataFrame, profile, made: dic
             rows = "clean" if r.kind == "row" else f"the {len(OBSERVATION_ROWS)} observation rows"
             row = "clean" if r.kind == "row" else POOLED[0]
             paper = paper_value(r.b, row) - paper_value(ROBUST, row)
-            lines.append(f"| {r.b} | {rows} | {int(r.pairs)} | {100 * r.diff:+.1f} pts [{100 * r.low:+.1f}, {100 * r.high:+.1f}] | {r.p:.2g} | {paper:+.1f} pts |")
+            lines.append(f"| {r.b} | {rows} | {int(r.pairs)} | {points_text(r.diff, r.low, r.high)} | {r.p:.2g} | {paper:+.1f} pts |")
         pooled = versus[versus.kind == "all"]
         width = float(100 * (pooled.high - pooled.low).max() / 2) if len(pooled) else float("nan")
         resolved = pooled[(pooled.low > 0) | (pooled.high < 0)]
