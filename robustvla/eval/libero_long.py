@@ -26,9 +26,9 @@ import numpy as np
 import pandas as pd
 
 from robustvla.eval.fr5_eval import floor_note
+from robustvla.eval.stats import points_text
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.eval.table1 import paired_table_from_episodes, table1_markdown, table1_verdict, training_markdown
-from robustvla.eval.stats import points_text
 from robustvla.eval.table1_stats import paired_comparisons
 from robustvla.perturbations import MODALITIES
 from robustvla.profiles import get_profile
@@ -78,8 +78,9 @@ def _clean(eps: pd.DataFrame, policy: str) -> tuple[int, int]:
 
 
 def long_markdown(eps: pd.DataFrame, made: dict, control: str = LONG_COLUMNS[0], robust: str = LONG_COLUMNS[1]) -> str:
-    """The report: against the paper (the gain per modality), the paired table of the 18 rows, its
-    reading, the two fine-tunes, and a floor warning when the control's clean rate is low."""
+    """The report: against the paper (the gain per modality), the paired table of its rows (cpu:
+    Table 1's 18), its reading, the two fine-tunes, and a floor warning when the control's clean
+    rate is low."""
     from robustvla import envs
 
     prof = get_profile(made.get("profile", "cpu"))
@@ -98,7 +99,7 @@ def long_markdown(eps: pd.DataFrame, made: dict, control: str = LONG_COLUMNS[0],
         here = "not evaluated yet" if not r.pairs else points_text(r.diff, r.low, r.high)
         p = "-" if not r.pairs else f"{r.p:.2g}"
         lines.append(f"| {r.modality} | {int(r.pairs)} | {here} | {p} | {r.paper:+.2f} pts |")
-    lines += ["", f"The paper's average, {PAPER_LONG_AVERAGE:+.2f} pts, is its own; the plain mean of its four modality gains is "
+    lines += ["", f"The paper's average gain, {PAPER_LONG_AVERAGE:+.2f} pts, is as printed; the plain mean of its four modality gains is "
               f"{np.mean(list(PAPER_LONG_GAIN.values())):+.2f}. A difference whose interval holds 0 is not resolved at this count."]
     lines += floor_note(control, k / n if n else np.nan, " on LIBERO-long")
     table = paired_table_from_episodes(eps, control, robust)
