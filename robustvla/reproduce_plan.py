@@ -361,21 +361,28 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     return items
 
 
+def _from_scratch_items(prof: Profile, runs: list, cfg, path: Path, demos_per_min: float, base_label: str, columns: dict[str, str]) -> tuple[list[Item], list[str | None]]:
+    """The demos ``cfg`` (at ``path``, generated at ``demos_per_min``), a pi0 trained from scratch on
+    them (``base_label``), and its fine-tunes under Table 1's protocol, {label: method} of
+    ``columns``: the items and the fine-tunes' specs (None while not trained)."""
+    done = (path / MANIFEST).exists()
+    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=demos_per_min)]
+    base_item, base = _train_item(base_label, pipeline.train_args(prof, path), runs)
+    items.append(base_item)
+    specs = []
+    for label, method in columns.items():
+        item, spec = _finetune_item(prof, path, base, runs, label, method, prof.table1_seeds[0])
+        items.append(item)
+        specs.append(spec)
+    return items, specs
+
+
 def _fr5_items(prof: Profile, runs: list) -> list[Item]:
     """Fig. 5: the FR5 demos, the from-scratch pi0, its control and RobustVLA fine-tunes, and the trials."""
     from robustvla.eval.fr5_eval import fr5_configs
 
-    cfg = pipeline.fr5_demo_config(prof)
-    path = pipeline.fr5_demos_path(prof)
-    done = (path / MANIFEST).exists()
-    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=FR5_DEMO_EPISODES_PER_MIN)]
-    base_item, base = _train_item("FR5 pi0 from scratch", pipeline.train_args(prof, path), runs)
-    items.append(base_item)
-    specs = []
-    for label, method in (("FR5 pi0", "baseline"), ("FR5 RobustVLA", "robustvla")):
-        item, spec = _finetune_item(prof, path, base, runs, label, method, prof.table1_seeds[0])
-        items.append(item)
-        specs.append(spec)
+    items, specs = _from_scratch_items(prof, runs, pipeline.fr5_demo_config(prof), pipeline.fr5_demos_path(prof), FR5_DEMO_EPISODES_PER_MIN,
+                                       "FR5 pi0 from scratch", {"FR5 pi0": "baseline", "FR5 RobustVLA": "robustvla"})
     policies = [*specs, _byovla_around(specs[0])]
     shapes = fr5_configs(prof, ["expert"])  # one sweep per trial count
     items += [_cells_item(f"FR5 trials ({c.episodes} per task and row)", _sweep(lambda p, i=i: fr5_configs(prof, p)[i], policies)) for i, c in enumerate(shapes)]
@@ -389,16 +396,11 @@ def _fr5_scaling_items(prof: Profile, runs: list) -> list[Item]:
 
     items, specs = [], []
     for n in prof.fr5_scaling_demos:
-        cfg = pipeline.fr5_scaling_demo_config(prof, n)
-        path = pipeline.fr5_scaling_demos_path(prof, n)
-        done = (path / MANIFEST).exists()
-        items.append(Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=FR5_DEMO_EPISODES_PER_MIN))
-        base_item, base = _train_item(f"FR5 pi0 from scratch on {n} demos", pipeline.train_args(prof, path), runs)
-        items.append(base_item)
-        for col, method in SCALING_METHODS.items():
-            item, spec = _finetune_item(prof, path, base, runs, f"FR5 {scaling_label(col, n)}", method, prof.table1_seeds[0])
-            items.append(item)
-            specs.append(spec)
+        columns = {f"FR5 {scaling_label(col, n)}": method for col, method in SCALING_METHODS.items()}
+        more, made = _from_scratch_items(prof, runs, pipeline.fr5_scaling_demo_config(prof, n), pipeline.fr5_scaling_demos_path(prof, n), FR5_DEMO_EPISODES_PER_MIN,
+                                         f"FR5 pi0 from scratch on {n} demos", columns)
+        items += more
+        specs += made
     shapes = scaling_configs(prof, ["expert"])  # one sweep per trial count
     items += [_cells_item(f"FR5 scaling trials ({c.episodes} per row)", _sweep(lambda p, i=i: scaling_configs(prof, p)[i], specs)) for i, c in enumerate(shapes)]
     return items
@@ -409,17 +411,8 @@ def _long_items(prof: Profile, runs: list) -> list[Item]:
     RobustVLA fine-tunes, and both on its rows (cpu: Table 1's), priced at :data:`LONG_EPISODE_COST`."""
     from robustvla.eval.libero_long import LONG_COLUMNS, long_config
 
-    cfg = pipeline.long_demo_config(prof)
-    path = pipeline.long_demos_path(prof)
-    done = (path / MANIFEST).exists()
-    items = [Item(f"demos {cfg.name}", "complete" if done else "missing", demos=0 if done else cfg.episodes * len(cfg.tasks), demos_per_min=DEMO_EPISODES_PER_MIN / LONG_EPISODE_COST)]
-    base_item, base = _train_item("LIBERO-long pi0 from scratch", pipeline.train_args(prof, path), runs)
-    items.append(base_item)
-    specs = []
-    for label, method in zip(LONG_COLUMNS, ("baseline", "robustvla")):
-        item, spec = _finetune_item(prof, path, base, runs, f"LIBERO-long {label}", method, prof.table1_seeds[0])
-        items.append(item)
-        specs.append(spec)
+    items, specs = _from_scratch_items(prof, runs, pipeline.long_demo_config(prof), pipeline.long_demos_path(prof), DEMO_EPISODES_PER_MIN / LONG_EPISODE_COST,
+                                       "LIBERO-long pi0 from scratch", {f"LIBERO-long {label}": method for label, method in zip(LONG_COLUMNS, ("baseline", "robustvla"))})
     cells = _cells_item("LIBERO-long episodes", _sweep(lambda p: long_config(prof, p), specs))
     return items + [dataclasses.replace(cells, episode_cost=LONG_EPISODE_COST)]
 

@@ -67,9 +67,8 @@ def long_gains(eps: pd.DataFrame, control: str = LONG_COLUMNS[0], robust: str = 
     """Per modality average and over all perturbations: ``robust`` minus ``control`` on the paired
     episodes (Newcombe's 95% interval, exact McNemar), beside the paper's gain (``paper``, points)."""
     out = paired_comparisons(eps, [(control, robust)], kinds=("average", "all"))
-    modality = out.row.str.removeprefix("average ")
-    return out.assign(modality=modality.where(out.kind == "average", "all"),
-                      paper=[PAPER_LONG_GAIN.get(m, PAPER_LONG_AVERAGE) for m in modality.where(out.kind == "average", "all")])
+    modality = out.row.str.removeprefix("average ").where(out.kind == "average", "all")
+    return out.assign(modality=modality, paper=[PAPER_LONG_GAIN.get(m, PAPER_LONG_AVERAGE) for m in modality])
 
 
 def _clean(eps: pd.DataFrame, policy: str) -> tuple[int, int]:
