@@ -10,6 +10,10 @@ bar, named by the cell's ``# papermill_description=`` comment) and everything th
 including the progress bars of demos, training and sweeps with their ETAs. The kernel talks to
 papermill over IPC sockets, not TCP: nothing readable on the network, and so no ipykernel
 warning about unencrypted TCP.
+
+``shared_kernel()`` runs several notebooks in one kernel, each from an empty namespace (the
+tests: a kernel's first ``import lerobot.policies`` costs about 20 s of CPU on a 2-core machine,
+paid once instead of once per notebook). ``reproduce`` gives each notebook a fresh kernel.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import ast
 import contextlib
 import os
 import sys
+import uuid
 from pathlib import Path
 
 from jupyter_client import AsyncKernelManager
@@ -33,6 +38,11 @@ class IPCKernelManager(AsyncKernelManager):
 
     def __init__(self, **kwargs):
         super().__init__(transport="ipc", **kwargs)
+        if not os.path.isabs(self.ip):  # jupyter_client's default, "kernel-ipc", is relative to each side's working directory
+            from jupyter_core.paths import jupyter_runtime_dir
+
+            os.makedirs(jupyter_runtime_dir(), exist_ok=True)
+            self.ip = os.path.join(jupyter_runtime_dir(), f"robustvla-{uuid.uuid4().hex[:12]}-ipc")
 
 
 @contextlib.contextmanager
@@ -50,14 +60,55 @@ def _kernel_warning_filters():
 
 NOTEBOOK_DIR = PROJECT_ROOT / "notebooks"
 
+# run in a shared kernel before each notebook: an empty namespace (imported modules stay loaded),
+# no figures left open, the notebook's folder as the working directory
+_RESET = "get_ipython().run_line_magic('reset', '-f')\nimport gc, os, sys\nif 'matplotlib.pyplot' in sys.modules: sys.modules['matplotlib.pyplot'].close('all')\nos.chdir({cwd!r}); del gc, os, sys; __import__('gc').collect()"
+
+
+@contextlib.contextmanager
+def shared_kernel():
+    """One kernel that ``run_notebook(..., kernel=k)`` reuses; shut down on exit. It inherits this
+    process's environment when it starts (the MLflow store, the results and data folders)."""
+    from jupyter_core.utils import run_sync
+
+    km = IPCKernelManager(kernel_name="python3")
+    with _kernel_warning_filters():
+        run_sync(km.start_kernel)(cwd=str(NOTEBOOK_DIR))
+    try:
+        yield km
+    finally:
+        run_sync(km.shutdown_kernel)(now=True)
+
+
+def _reset_kernel(km, cwd: Path) -> None:
+    """Restart ``km`` if it died, else empty its namespace (``_RESET``)."""
+    from jupyter_core.utils import run_sync
+
+    if not run_sync(km.is_alive)():
+        with _kernel_warning_filters():
+            run_sync(km.restart_kernel)(now=True)
+    from jupyter_client import BlockingKernelClient
+
+    kc = BlockingKernelClient()
+    kc.load_connection_info(km.get_connection_info())
+    kc.start_channels()
+    try:
+        kc.wait_for_ready(timeout=120)
+        reply = kc.execute_interactive(_RESET.format(cwd=str(cwd)), timeout=120, output_hook=lambda msg: None)
+        if reply["content"]["status"] != "ok":
+            raise RuntimeError(f"could not reset the shared kernel: {reply['content'].get('evalue')}")
+    finally:
+        kc.stop_channels()
+
 
 def list_notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
     return sorted(p for p in Path(directory).glob("[0-9]*.ipynb"))
 
 
-def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_dir: Path | None = None, parameters: dict | None = None, progress: bool = False) -> Path:
+def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_dir: Path | None = None, parameters: dict | None = None, progress: bool = False, kernel=None) -> Path:
     """Execute one notebook with papermill; returns the executed copy. Raises on a failing cell.
-    ``progress``: show the current cell and forward the cells' output to this terminal."""
+    ``progress``: show the current cell and forward the cells' output to this terminal.
+    ``kernel``: a ``shared_kernel()`` to run in (emptied first), else a fresh kernel."""
     import papermill as pm  # imports nbclient, IPython, ...: only when a notebook runs
 
     prof = get_profile(profile)
@@ -71,6 +122,9 @@ def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_
         params["reports_dir"] = str(base)
     try:
         shown = {"progress_bar": {"desc": path.stem}, "stdout_file": sys.stdout, "stderr_file": sys.stderr} if progress else {"progress_bar": False}
+        if kernel is not None:
+            _reset_kernel(kernel, path.parent)
+            shown["km"] = kernel
         with _kernel_warning_filters():
             pm.execute_notebook(str(path), str(tmp), parameters=params, kernel_name="python3", cwd=str(path.parent), kernel_manager_class=IPCKernelManager, **shown)
     except BaseException:

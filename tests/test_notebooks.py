@@ -8,7 +8,7 @@ import mlflow
 import pandas as pd
 import pytest
 
-from robustvla.notebooks import list_notebooks, run_notebook
+from robustvla.notebooks import list_notebooks, run_notebook, shared_kernel
 from robustvla.profiles import get_profile
 from robustvla.track.mlflow_runs import get_local_run
 from robustvla.track.rerun_rec import verify_rrd
@@ -330,25 +330,37 @@ def notebooks_store(tmp_path_factory):
     mlflow.set_tracking_uri(before or "")
 
 
+@pytest.fixture(scope="module")
+def notebooks_kernel(notebooks_store):
+    """One kernel for the notebooks of this worker, started once the store is set (it inherits
+    the environment): each notebook from an empty namespace, its imports paid once."""
+    with shared_kernel() as kernel:
+        yield kernel
+
+
 @pytest.mark.parametrize("notebook", [pytest.param(p, id=p.stem, marks=[pytest.mark.xdist_group(OWN_GROUP[p.stem])] if p.stem in OWN_GROUP else []) for p in NOTEBOOKS])
-def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_store):
+def test_notebook_runs_at_smoke_and_writes_its_figures_and_tables(notebook, test_out, notebooks_kernel):
     """Each notebook at profile smoke writes its figures and its tables with the expected rows."""
     reports = test_out / "reports"
-    executed = run_notebook(notebook, "smoke", reports_dir=reports, out_dir=test_out / "executed")
+    executed = run_notebook(notebook, "smoke", reports_dir=reports, out_dir=test_out / "executed", kernel=notebooks_kernel)
     assert executed.exists()
     CHECKS[notebook.stem](reports / "smoke", get_profile("smoke"))
 
 
-def test_failed_notebook_keeps_the_previous_good_copy(tmp_path):
+def _write_notebook(path, *cells, parameters="profile = 'cpu'\nfail = False"):
     import nbformat
 
     nb = nbformat.v4.new_notebook()
-    p = nbformat.v4.new_code_cell("profile = 'cpu'\nfail = False")
+    p = nbformat.v4.new_code_cell(parameters)
     p.metadata["tags"] = ["parameters"]
-    nb.cells = [p, nbformat.v4.new_code_cell("assert not fail, 'asked to fail'")]
+    nb.cells = [p, *(nbformat.v4.new_code_cell(c) for c in cells)]
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
-    src = tmp_path / "01_demo.ipynb"
-    nbformat.write(nb, src)
+    nbformat.write(nb, path)
+    return path
+
+
+def test_failed_notebook_keeps_the_previous_good_copy(tmp_path):
+    src = _write_notebook(tmp_path / "01_demo.ipynb", "assert not fail, 'asked to fail'")
     out = tmp_path / "out"
     good = run_notebook(src, "smoke", out_dir=out)
     before = good.read_text()
@@ -356,3 +368,30 @@ def test_failed_notebook_keeps_the_previous_good_copy(tmp_path):
         run_notebook(src, "smoke", out_dir=out, parameters={"fail": True})
     assert good.read_text() == before
     assert (out / "01_demo.failed.ipynb").exists()
+
+
+def test_a_shared_kernel_runs_each_notebook_from_an_empty_namespace_and_survives_a_failure_and_a_death(tmp_path):
+    """The same process (a module attribute the first set is still there), none of the previous
+    notebook's names, the notebook's own folder as working directory; after a failing notebook
+    and after one that kills the kernel, the next still runs."""
+    import os
+
+    (tmp_path / "nbs").mkdir()
+    first = _write_notebook(tmp_path / "nbs" / "01_first.ipynb", "import json\njson._robustvla_mark = os_pid = __import__('os').getpid()\nleft_over = 1")
+    second = _write_notebook(tmp_path / "nbs" / "02_second.ipynb", "import json, os\nassert 'left_over' not in globals() and 'os_pid' not in globals(), 'a name leaked'\n"
+                             "assert json._robustvla_mark == os.getpid(), 'another process'\nassert os.getcwd() == " + repr(str(tmp_path / "nbs")) + "\nassert not fail, 'asked to fail'")
+    dies = _write_notebook(tmp_path / "nbs" / "03_dies.ipynb", "import os\nos._exit(3)")
+    fresh = _write_notebook(tmp_path / "nbs" / "04_fresh.ipynb", "import json\nassert not hasattr(json, '_robustvla_mark'), 'not a new process'\nassert profile == 'smoke'")
+    out = tmp_path / "out"
+    with shared_kernel() as kernel:
+        run_notebook(first, "smoke", out_dir=out, kernel=kernel)
+        run_notebook(second, "smoke", out_dir=out, kernel=kernel)
+        with pytest.raises(Exception, match="asked to fail"):
+            run_notebook(second, "smoke", out_dir=out, parameters={"fail": True}, kernel=kernel)
+        assert (out / "02_second.ipynb").exists() and (out / "02_second.failed.ipynb").exists()
+        run_notebook(first, "smoke", out_dir=out, kernel=kernel)  # after a failure
+        with pytest.raises(Exception):
+            run_notebook(dies, "smoke", out_dir=out, kernel=kernel)
+        run_notebook(fresh, "smoke", out_dir=out, kernel=kernel)  # in a restarted kernel
+    assert not (out / "03_dies.ipynb").exists() and (out / "04_fresh.ipynb").exists()
+    assert not [p for p in os.listdir(tmp_path / "nbs") if "ipc" in p]  # the kernel's sockets are not in the notebooks' folder
