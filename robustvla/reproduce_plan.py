@@ -34,7 +34,12 @@ from robustvla.track.mlflow_runs import RESUMABLE_STATUSES as UNFINISHED, origin
 # Rates measured at profile cpu on a 2-core Xeon without GPU (this project's machine):
 EVAL_EPISODES_PER_MIN = 16.0  # Table 1's cpu sweep, 2 workers, 4 envs each in lockstep: 1,440 episodes written 04:14-05:44 UTC (2026-12-20)
 TRAIN_STEPS_PER_S = 6.0  # pi0 small at batch 64: 20,000 steps in 55.1 min (reports/cpu/baseline.md)
-ROBUST_TRAIN_STEPS_PER_S = 1.09  # a robustvla fine-tune step, 4.2x a baseline step (reports/cpu/benchmarks.md); used for every non-baseline method
+# A robust fine-tune step (every non-baseline method), in operation on the 2-core AMD EPYC: 0.76
+# steps/s, the median of the 417 logging windows of 09's RobustVLA eps=0.015 fine-tune (interquartile
+# 0.67-0.84; some windows shared the cores with test runs), 2026-12-24. Table 1's fine-tunes on a
+# 2-core Xeon ran at 1.09 against 4.6 baseline steps/s, 4.2x (reports/cpu/table1.md); the baseline
+# rate here is the Xeon's (2026-12-13), not re-measured on the EPYC.
+ROBUST_TRAIN_STEPS_PER_S = 0.76
 # BYOVLA episodes, measured on Table 1's cpu BYOVLA column (2026-12-20): 45 s of worker time per
 # episode (192 steps on average; Fig. 4b's probe cost, 0.13 s per step, predicted 32 s), so
 # 2 workers give about 2.6 episodes/min.
@@ -65,8 +70,8 @@ NOTEBOOK_OVERHEAD_MIN = 1.0  # building one env and rendering (00_quickstart, 01
 #   may decode up to a 107-token limit (45 on the synthetic one) and cost 3.01x; trained weights end
 #   at EOS, so the first run's 1.61x is kept.
 # A robust fine-tune of OpenVLA-style (its exact bin search, pixel PGD through the same trunk), in
-# operation: 5,000 steps in 108 min (0.77 steps/s, 06's RobustVLA(OpenVLA-style), 2026-12-24), 1.4x
-# pi0's robust step; the other backbones' robust steps are priced at pi0's. BYOVLA around
+# operation: 5,000 steps in 108 min (0.77 steps/s, 06's RobustVLA(OpenVLA-style), 2026-12-24), as
+# fast as pi0's robust step on the same machine; the other backbones' robust steps are priced at pi0's. BYOVLA around
 # OpenVLA-style, in operation: 200 episodes in 71 min of wall time on 2 workers (06's column, clean
 # and the 9 visual rows, 2026-12-24; 39.5 s of worker time per episode, 0.21 s per step against
 # BYOVLA(pi0)'s 0.22), about 2.8 episodes/min; BYOVLA around another backbone is priced at

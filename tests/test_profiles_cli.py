@@ -210,5 +210,6 @@ def test_the_plan_prices_token_head_episodes_and_steps_at_their_measured_cost(ml
         assert spec is None and item.found == "missing" and item.steps_per_s == pytest.approx(TRAIN_STEPS_PER_S / BACKBONE_TRAIN_STEP_COST[policy])
     # a robust fine-tune at its backbone's rate measured in operation (OpenVLA-style's bin search), else at pi0's
     from robustvla.reproduce_plan import ROBUST_TRAIN_STEPS_PER_S, ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE
-    rates = {p: _train_item("RobustVLA", TrainArgs(dataset="/nowhere/demos", policy=p, method="robustvla", steps=600), [])[0].steps_per_s for p in ("pi0", "openvla")}
-    assert rates == {"pi0": ROBUST_TRAIN_STEPS_PER_S, "openvla": ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE["openvla"]} and rates["openvla"] < rates["pi0"]
+    rates = {p: _train_item("RobustVLA", TrainArgs(dataset="/nowhere/demos", policy=p, method="robustvla", steps=600), [])[0].steps_per_s for p in ("pi0", "openvla", "pi0_fast")}
+    assert rates == {"pi0": ROBUST_TRAIN_STEPS_PER_S, "openvla": ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE["openvla"], "pi0_fast": ROBUST_TRAIN_STEPS_PER_S}
+    assert "pi0_fast" not in ROBUST_TRAIN_STEPS_PER_S_BY_BACKBONE  # never run robustly: priced at pi0's
