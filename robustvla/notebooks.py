@@ -81,14 +81,13 @@ def shared_kernel():
 
 
 def _reset_kernel(km, cwd: Path) -> None:
-    """Restart ``km`` if it died, else empty its namespace (``_RESET``)."""
+    """Restart ``km`` if it died, then empty its namespace (``_RESET``)."""
+    from jupyter_client import BlockingKernelClient
     from jupyter_core.utils import run_sync
 
     if not run_sync(km.is_alive)():
         with _kernel_warning_filters():
             run_sync(km.restart_kernel)(now=True)
-    from jupyter_client import BlockingKernelClient
-
     kc = BlockingKernelClient()
     kc.load_connection_info(km.get_connection_info())
     kc.start_channels()
@@ -121,12 +120,12 @@ def run_notebook(path: Path, profile: str, reports_dir: Path | None = None, out_
     if reports_dir:
         params["reports_dir"] = str(base)
     try:
-        shown = {"progress_bar": {"desc": path.stem}, "stdout_file": sys.stdout, "stderr_file": sys.stderr} if progress else {"progress_bar": False}
+        options = {"progress_bar": {"desc": path.stem}, "stdout_file": sys.stdout, "stderr_file": sys.stderr} if progress else {"progress_bar": False}
         if kernel is not None:
             _reset_kernel(kernel, path.parent)
-            shown["km"] = kernel
+            options["km"] = kernel  # papermill hands it to nbclient, which leaves a kernel it does not own running
         with _kernel_warning_filters():
-            pm.execute_notebook(str(path), str(tmp), parameters=params, kernel_name="python3", cwd=str(path.parent), kernel_manager_class=IPCKernelManager, **shown)
+            pm.execute_notebook(str(path), str(tmp), parameters=params, kernel_name="python3", cwd=str(path.parent), kernel_manager_class=IPCKernelManager, **options)
     except BaseException:
         if tmp.exists():
             os.replace(tmp, out_dir / f"{path.stem}.failed.ipynb")
