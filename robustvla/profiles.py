@@ -76,6 +76,7 @@ class Profile:
     heldout_demos_per_task: int = 5  # demonstrations no model trains on, for the adversarial loss
     heldout_loss_frames: int = 512  # held-out frames the adversarial loss is averaged over
     backbone_episodes: int = 5  # paired episodes per (task, row) and per (task, level) of 05_backbones and 06_openvla_table
+    backbone_perturbations: tuple[str, ...] = ("all",)  # the rows of 05_backbones and 06_openvla_table: Table 1's (clean + the 17); smoke: SMOKE_ROWS
     # the FR5 twin (13_fr5, paper section 5.3): a pi0 from scratch on its own demos, then Table 1's protocol
     fr5_tasks: tuple[int, ...] = (0, 1, 2, 3)
     fr5_demos_per_task: int = 25
@@ -127,6 +128,10 @@ class Profile:
         return {f"profile.{k}": (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
+# CI time: the smoke rows of the notebooks that evaluate all 18 rows for several policies beside
+# Table 1's (05, 06, 15): clean and one row per modality (Table 1's smoke run keeps all 18)
+SMOKE_ROWS = ("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical")
+
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(
         name="smoke",
@@ -166,7 +171,8 @@ PROFILES: dict[str, Profile] = {
         long_tasks=(0,),
         long_demos_per_task=1,
         long_episodes=1,
-        long_perturbations=("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),  # CI time: Table 1's smoke runs all 18
+        long_perturbations=SMOKE_ROWS,
+        backbone_perturbations=SMOKE_ROWS,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

@@ -408,7 +408,7 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
              f"RobustVLA(OpenVLA-style) is a fine-tune of the OpenVLA-style baseline under Table 1's protocol (the output term: the one-bin search); "
              f"the control is the same baseline fine-tuned with the clean objective. BYOVLA edits the images, so on this backbone it is evaluated on clean and "
              f"the {' and '.join(BYOVLA_ROWS_MODALITIES)} rows only. Made by `{made.get('command', '?')}` on {made.get('machine', '?')}.", ""]
-    lines += openvla_verdict(labelled, OPENVLA_COLUMNS, byovla_rows())
+    lines += openvla_verdict(labelled, OPENVLA_COLUMNS, byovla_rows(prof))
     tables = {}
     for other in (robust, byovla):
         if other in set(episodes.policy) and control in set(episodes.policy):

@@ -343,10 +343,10 @@ def _noise_sweep_items(prof: Profile, dataset, base: str | None, runs: list) -> 
 
 
 def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
-    """Fig. 3c: the backbones' baselines and controls, their 17-row cells, the pi0 / pi0-FAST level cells and the timing."""
+    """Fig. 3c: the backbones' baselines and controls, their cells on the profile's backbone rows, the pi0 / pi0-FAST level cells and the timing."""
     items, specs = _backbone_controls(prof, dataset, base, runs, tuple(BACKBONES))
     for label, spec in specs.items():
-        items.append(_cells_item(f"{label}'s cells (clean + 17)", _sweep(lambda p: backbones_config(prof, p), [spec]), backbone=BACKBONES[label]))
+        items.append(_cells_item(f"{label}'s cells ({'clean + 17' if 'all' in prof.backbone_perturbations else ', '.join(prof.backbone_perturbations)})", _sweep(lambda p: backbones_config(prof, p), [spec]), backbone=BACKBONES[label]))
     items.append(_cells_item("pi0 noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0"]])))
     items.append(_cells_item("pi0-FAST noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0-FAST"]]), backbone="pi0_fast"))
     items.append(Item("timing the backbones", "always run", minutes=5))
@@ -362,7 +362,7 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     control = specs["OpenVLA-style"]
     items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust]), backbone="openvla"))
     items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
-                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows()), [_byovla_around(control)]), backbone="openvla"))
+                             _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows(prof)), [_byovla_around(control)]), backbone="openvla"))
     return items
 
 

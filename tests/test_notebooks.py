@@ -184,9 +184,11 @@ def _check_action_eps(out, prof):
 
 
 def _check_backbones(out, prof):
-    from robustvla.eval.backbones import BACKBONES
+    from robustvla.eval.backbones import BACKBONES, backbones_config
     eps = pd.read_csv(out / "backbones_episodes.csv")
-    assert list(dict.fromkeys(eps.policy)) == list(BACKBONES) and len(eps) == 3 * 18 * len(prof.tasks) * prof.backbone_episodes
+    rows = backbones_config(prof, ["x"]).perturbations  # smoke: clean and one row per modality
+    assert "all" not in rows and set(eps.perturbation) == set(rows)
+    assert list(dict.fromkeys(eps.policy)) == list(BACKBONES) and len(eps) == 3 * len(rows) * len(prof.tasks) * prof.backbone_episodes
     assert eps.groupby("policy").checkpoint.nunique().eq(1).all() and eps.checkpoint.nunique() == 3  # three trained policies
     sweep = pd.read_csv(out / "backbones_sweep_episodes.csv")
     assert set(sweep.policy) == {"pi0", "pi0-FAST"} and set(sweep.level) == {0.0, *prof.levels}
@@ -206,10 +208,12 @@ def _check_openvla_table(out, prof):
     eps = pd.read_csv(out / "openvla_table_episodes.csv")
     control, byovla, robust = OPENVLA_COLUMNS
     assert set(eps.policy) == set(OPENVLA_COLUMNS)
-    assert set(eps[eps.policy == byovla].perturbation) == set(byovla_rows()) and eps[eps.policy == robust].perturbation.nunique() == 18
+    visual = byovla_rows(prof)  # smoke: clean and the observation and environment rows among the profile's backbone rows
+    assert len(visual) < len(byovla_rows()) and set(eps[eps.policy == byovla].perturbation) == set(visual)
+    assert set(eps[eps.policy == robust].perturbation) == set(prof.backbone_perturbations)
     report = (out / "openvla_table.md").read_text()
     assert f"## {control} against {robust}" in report and f"## {control} against {byovla}" in report and "McNemar" in report
-    assert "## Against the paper" in report and f"| {byovla} - {control} | BYOVLA's rows (9) | 9 |" in report  # one pair per visual row at smoke
+    assert "## Against the paper" in report and f"| {byovla} - {control} | BYOVLA's rows ({len(visual) - 1}) | {len(visual) - 1} |" in report  # one pair per visual row at smoke
     assert (out / "fig4a_openvla.png").stat().st_size > 1000
     _rebuild(prof, "06_openvla_table", out)
     assert (out / "openvla_table.md").read_text() == report

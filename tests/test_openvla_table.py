@@ -53,3 +53,13 @@ def test_a_column_not_evaluated_yet_is_said_and_a_control_above_the_line_is_no_f
     assert "floor**" not in text and "(60% [" in text
     assert f"| {BYOVLA} - {CONTROL} | BYOVLA's rows (9) | 0 | not evaluated yet |" in text
     assert f"| {ROBUST} - {CONTROL} | every perturbation (17) | 170 | +0.0 pts [" in text
+
+
+def test_byovlas_rows_follow_the_profiles_backbone_rows():
+    """cpu: clean and every observation and environment row; smoke: those among its backbone rows."""
+    from robustvla import perturbations as P
+    from robustvla.profiles import get_profile
+
+    assert byovla_rows("cpu") == byovla_rows() == ["clean", *P.names("observation"), *P.names("environment")]
+    assert byovla_rows("smoke") == ["clean", "observation/gaussian", "environment/lighting"]
+    assert set(byovla_rows("smoke")) <= set(get_profile("smoke").backbone_perturbations)

@@ -55,22 +55,27 @@ def openvla_policies(profile, progress: bool = True) -> dict[str, str]:
     return dict(zip(OPENVLA_COLUMNS, (control, BYOVLA_PREFIX + control, robust)))
 
 
-def backbones_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None, perturbations=("all",)) -> SweepConfig:
-    """Table 1's rows (clean + the 17 at their defaults) at ``episodes`` (default the profile's
+def backbones_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None, perturbations=None) -> SweepConfig:
+    """The profile's backbone rows (``backbone_perturbations``; cpu: Table 1's, clean + the 17 at
+    their defaults; or ``perturbations``) at ``episodes`` (default the profile's
     ``backbone_episodes``) per (task, row): pi0's cells are the first episodes of Table 1's."""
     from robustvla.eval.table1 import table1_config
 
     prof = get_profile(profile)
     cfg = table1_config(prof, policies, episodes=episodes or prof.backbone_episodes, workers=workers)
-    cfg.perturbations = list(perturbations)
+    cfg.perturbations = list(prof.backbone_perturbations if perturbations is None else perturbations)
     return cfg
 
 
-def byovla_rows() -> list[str]:
-    """Clean and the rows BYOVLA can reach on an OpenVLA-style backbone (the visual ones)."""
+def byovla_rows(profile=None) -> list[str]:
+    """Clean and the rows BYOVLA can reach on an OpenVLA-style backbone (the visual ones); with
+    ``profile``, those among its backbone rows (``backbone_perturbations``)."""
     from robustvla import perturbations as P
 
-    return ["clean", *(n for m in BYOVLA_ROWS_MODALITIES for n in P.names(m))]
+    rows = ["clean", *(n for m in BYOVLA_ROWS_MODALITIES for n in P.names(m))]
+    if profile is None or "all" in get_profile(profile).backbone_perturbations:
+        return rows
+    return [r for r in rows if r in get_profile(profile).backbone_perturbations]
 
 
 def fast_sweep_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
