@@ -129,7 +129,7 @@ class Profile:
 
 
 # CI time: the smoke rows of the notebooks that evaluate all 18 rows for several policies beside
-# Table 1's (05, 06, 15): clean and one row per modality (Table 1's smoke run keeps all 18)
+# Table 1's (05, 06, 15; 02 sweeps the perturbed ones): clean and one row per modality (Table 1's smoke run keeps all 18)
 SMOKE_ROWS = ("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical")
 
 PROFILES: dict[str, Profile] = {
@@ -146,7 +146,7 @@ PROFILES: dict[str, Profile] = {
         quickstart_steps=10,
         eval_max_steps=5,  # CI time (1 policy query an episode): smoke numbers mean nothing
         levels=(1.0,),
-        sweep_perturbations=("action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical"),
+        sweep_perturbations=SMOKE_ROWS[1:],
         sweep_episodes=1,
         workers=1,
         envs_per_worker=1,
