@@ -17,7 +17,7 @@ import pandas as pd
 
 from robustvla.eval.robust_sweep import interaction_test, robust_sweep_config, trend_verdict
 from robustvla.eval.stats import COMPARABLE_CLEAN, wilson_interval
-from robustvla.eval.sweep import SweepConfig, labelled_episode_rows
+from robustvla.eval.sweep import SweepConfig, expand_perturbations, labelled_episode_rows
 from robustvla.perturbations import MODALITIES
 from robustvla.profiles import get_profile
 
@@ -73,9 +73,10 @@ def byovla_rows(profile=None) -> list[str]:
     from robustvla import perturbations as P
 
     rows = ["clean", *(n for m in BYOVLA_ROWS_MODALITIES for n in P.names(m))]
-    if profile is None or "all" in get_profile(profile).backbone_perturbations:
+    if profile is None:
         return rows
-    return [r for r in rows if r in get_profile(profile).backbone_perturbations]
+    among = set(expand_perturbations(list(get_profile(profile).backbone_perturbations), None))
+    return [r for r in rows if r in among]
 
 
 def fast_sweep_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
