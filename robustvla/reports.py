@@ -18,7 +18,8 @@ Committed data, per notebook:
   episode), ``backbones_speed.json`` and ``backbones_run.json`` -> ``backbones.md``,
   ``fig3c_backbones.png`` and ``fig_pi0_vs_fast.png``;
 - ``06_openvla_table``: ``openvla_table_episodes.csv`` and ``openvla_table_run.json`` ->
-  ``openvla_table.md``, ``table7_openvla.png`` and ``fig4a_openvla.png``;
+  ``openvla_table.md``, ``table7_openvla.png`` and ``fig4a_openvla.png``; ``byovla_probe_queries.csv``
+  (one row per region BYOVLA's probe scored) and ``byovla_probe_run.json`` -> ``byovla_probe.md``;
 - ``07_robust_sweep``: ``robust_sweep_episodes.csv`` (one row per episode) and
   ``robust_sweep_run.json`` -> ``robust_sweep.md`` and ``fig_robust_sweep.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
@@ -428,8 +429,24 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
     return paths
 
 
+BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN = "byovla_probe_queries.csv", "byovla_probe_run.json"
+
+
+def write_byovla_probe_report(rows: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
+    """``byovla_probe.md``: what BYOVLA's probe found per backbone in clean episodes
+    (:mod:`robustvla.eval.byovla_probe`), from one row per probed region saved beside it."""
+    from robustvla.eval.byovla_probe import probe_markdown, probe_summary
+
+    out_dir = Path(out_dir)
+    _save_episodes(out_dir, rows, made, BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN)
+    md = out_dir / "byovla_probe.md"
+    md.write_text(probe_markdown(probe_summary(rows), made))
+    return [md]
+
+
 def _rebuild_openvla_table(out_dir: Path, prof: Profile) -> list[Path]:
-    return _rebuild_episodes(out_dir, prof, OPENVLA_CSV, OPENVLA_RUN, write_openvla_table_report)
+    return (_rebuild_episodes(out_dir, prof, OPENVLA_CSV, OPENVLA_RUN, write_openvla_table_report)
+            + _rebuild_episodes(out_dir, prof, BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN, write_byovla_probe_report))
 
 
 FR5_CSV, FR5_RUN = "fr5_episodes.csv", "fr5_run.json"

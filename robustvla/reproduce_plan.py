@@ -23,6 +23,7 @@ from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations,
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.ucb_ablation import ucb_config, ucb_model_kwargs
 from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
+from robustvla.eval.byovla_probe import probe_episodes_per_task
 from robustvla.eval.mixed import mixed_config
 from robustvla.eval.render_check import FULL_LABEL, render_check_configs
 from robustvla.eval.robust_sweep import robust_sweep_config
@@ -363,6 +364,10 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust]), backbone="openvla"))
     items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
                              _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows(prof)), [_byovla_around(control)]), backbone="openvla"))
+    n = len(prof.tasks) * probe_episodes_per_task(prof)  # the probe's clean episodes per backbone, run every time, in one process (half the sweeps' two workers)
+    items.append(Item("BYOVLA probe episodes around pi0 (clean)", "always run", episodes=n, byovla_episodes=n, byovla_per_min=byovla_rate("pi0") / 2))
+    items.append(Item("BYOVLA probe episodes around OpenVLA-style (clean)", "always run", episodes=n, byovla_episodes=n,
+                      episode_cost=BACKBONE_EPISODE_COST["openvla"], byovla_per_min=byovla_rate("openvla") / 2))
     return items
 
 

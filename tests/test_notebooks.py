@@ -215,8 +215,14 @@ def _check_openvla_table(out, prof):
     assert f"## {control} against {robust}" in report and f"## {control} against {byovla}" in report and "McNemar" in report
     assert "## Against the paper" in report and f"| {byovla} - {control} | BYOVLA's rows ({len(visual) - 1}) | {len(visual) - 1} |" in report  # one pair per visual row at smoke
     assert (out / "fig4a_openvla.png").stat().st_size > 1000
+    probe = pd.read_csv(out / "byovla_probe_queries.csv")  # BYOVLA's probe around pi0 and around the control, every task, one episode each at smoke
+    assert list(dict.fromkeys(probe.policy)) == ["pi0", control] and set(probe.task) == set(prof.tasks) and set(probe.episode) == {0}
+    assert set(probe.kind) <= {"object", "background"} and (probe.delta >= 0).all() and (probe.sensitive == (probe.delta >= 0.002)).all()
+    assert (probe.groupby(["policy", "task", "query"]).edited.first() == probe.groupby(["policy", "task", "query"]).sensitive.any()).all()  # edited exactly when a region is sensitive
+    probe_report = (out / "byovla_probe.md").read_text()
+    assert f"| {control} | {len(prof.tasks)} | " in probe_report and "| pi0 | " in probe_report
     _rebuild(prof, "06_openvla_table", out)
-    assert (out / "openvla_table.md").read_text() == report
+    assert (out / "openvla_table.md").read_text() == report and (out / "byovla_probe.md").read_text() == probe_report
 
 
 def _check_ucb_ablation(out, prof):

@@ -158,7 +158,9 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     # 15: its own libero_10 demo (1), a pi0 from scratch (20 steps) and two fine-tunes (4 each), 2 x 5 episodes (clean + one row per modality at smoke)
     assert "demos libero_10_t0_1ep_64px_fast_s0: missing; to do: 1 demo episodes" in out and "train LIBERO-long RobustVLA fine-tune (robustvla, 4 steps): missing (after the baseline)" in out
     assert "LIBERO-long episodes: 0/10 cells complete, 0/10 episodes (2 policies not trained yet)" in out
-    assert "total: 10 demo episodes, 224 training steps and 294 evaluation episodes to compute" in out  # 05 and 06 on the smoke rows (clean + one per modality): 3 x 5, 2 x 5 and BYOVLA on 3; 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
+    # 06's probe: clean BYOVLA episodes around pi0 and around OpenVLA-style, 1 per task at smoke, run every time
+    assert "BYOVLA probe episodes around OpenVLA-style (clean): always run; to do: 1 evaluation episodes (1 of them BYOVLA's)" in out
+    assert "total: 10 demo episodes, 224 training steps and 296 evaluation episodes to compute" in out  # 05 and 06 on the smoke rows (clean + one per modality): 3 x 5, 2 x 5 and BYOVLA on 3, and 06's 2 probe episodes; 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
     assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 
