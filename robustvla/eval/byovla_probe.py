@@ -9,7 +9,8 @@ is edited before the policy's final call.
 One row per (policy, task, episode, query, region): the region's kind and size, its Delta (env
 action units, translation only, over the executed steps, as :mod:`robustvla.baselines.byovla`
 defines it), whether it was sensitive, whether the query's frame was edited, and the episode's
-outcome. :func:`probe_summary` gives per policy: queries, edited queries, regions probed, the
+outcome (a query with no task-irrelevant region in view would leave no row; every LIBERO frame
+shows at least the table and the walls). :func:`probe_summary` gives per policy: queries, edited queries, regions probed, the
 sensitive share, Delta's quartiles and the share of regions whose Delta is exactly 0 (a greedy
 token head whose argmax did not move).
 """
