@@ -52,6 +52,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from robustvla.eval.byovla_probe import PROBE_CSV, PROBE_RUN
 from robustvla.eval.mixed import MIXED_COLUMNS, PAPER_GAIN, mixed_markdown, mixed_statistics
 from robustvla.eval.noise_sweep import EXPERT_LABEL, noise_sweep_markdown, noise_sweep_table
 from robustvla.eval.table1 import Table1Run, write_table1_report
@@ -429,16 +430,13 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
     return paths
 
 
-BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN = "byovla_probe_queries.csv", "byovla_probe_run.json"
-
-
 def write_byovla_probe_report(rows: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
     """``byovla_probe.md``: what BYOVLA's probe found per backbone in clean episodes
     (:mod:`robustvla.eval.byovla_probe`), from one row per probed region saved beside it."""
     from robustvla.eval.byovla_probe import probe_markdown, probe_summary
 
     out_dir = Path(out_dir)
-    _save_episodes(out_dir, rows, made, BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN)
+    _save_episodes(out_dir, rows, made, PROBE_CSV, PROBE_RUN)
     md = out_dir / "byovla_probe.md"
     md.write_text(probe_markdown(probe_summary(rows), made))
     return [md]
@@ -446,7 +444,7 @@ def write_byovla_probe_report(rows: pd.DataFrame, out_dir: Path, profile: str | 
 
 def _rebuild_openvla_table(out_dir: Path, prof: Profile) -> list[Path]:
     return (_rebuild_episodes(out_dir, prof, OPENVLA_CSV, OPENVLA_RUN, write_openvla_table_report)
-            + _rebuild_episodes(out_dir, prof, BYOVLA_PROBE_CSV, BYOVLA_PROBE_RUN, write_byovla_probe_report))
+            + _rebuild_episodes(out_dir, prof, PROBE_CSV, PROBE_RUN, write_byovla_probe_report))
 
 
 FR5_CSV, FR5_RUN = "fr5_episodes.csv", "fr5_run.json"

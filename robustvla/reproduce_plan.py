@@ -22,13 +22,13 @@ from robustvla.eval.harness import BYOVLA_PREFIX, episode_outcome, results_dir, 
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
 from robustvla.eval.action_eps import eps_config, eps_model_kwargs
 from robustvla.eval.ucb_ablation import ucb_config, ucb_model_kwargs
-from robustvla.eval.backbones import BACKBONES, backbones_config, byovla_rows, fast_sweep_config
-from robustvla.eval.byovla_probe import probe_episodes_per_task
+from robustvla.eval.backbones import BACKBONES, OPENVLA_COLUMNS, backbones_config, byovla_rows, fast_sweep_config
+from robustvla.eval.byovla_probe import PROBE_CSV, committed_probe, probe_episodes_per_task, probe_settings
 from robustvla.eval.mixed import mixed_config
 from robustvla.eval.render_check import FULL_LABEL, render_check_configs
 from robustvla.eval.robust_sweep import robust_sweep_config
 from robustvla.eval.table1 import table1_columns, table1_config
-from robustvla.profiles import Profile, get_profile
+from robustvla.profiles import PROJECT_ROOT, Profile, get_profile
 from robustvla.robust.run_lookup import matching_runs, training_runs
 from robustvla.track.mlflow_runs import RESUMABLE_STATUSES as UNFINISHED, origin_run_id
 
@@ -354,8 +354,9 @@ def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> li
     return items
 
 
-def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
-    """Table 7: the OpenVLA-style baseline, its control and RobustVLA fine-tunes, and their cells (BYOVLA on the visual rows)."""
+def _openvla_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
+    """Table 7: the OpenVLA-style baseline, its control and RobustVLA fine-tunes, and their cells
+    (BYOVLA on the visual rows); the probe statistics' episodes around Table 1's pi0 and that control."""
     items, specs = _backbone_controls(prof, dataset, None, runs, ("OpenVLA-style",))
     own = _train_item("OpenVLA-style baseline", pipeline.train_args(prof, dataset, policy="openvla"), runs)[1]
     item, robust = _finetune_item(prof, dataset, own, runs, "RobustVLA(OpenVLA-style)", "robustvla", prof.table1_seeds[0], backbone="openvla")
@@ -364,11 +365,22 @@ def _openvla_items(prof: Profile, dataset, runs: list) -> list[Item]:
     items.append(_cells_item("OpenVLA-style and RobustVLA(OpenVLA-style) cells", _sweep(lambda p: backbones_config(prof, p), [control, robust]), backbone="openvla"))
     items.append(_cells_item("BYOVLA(OpenVLA-style) cells (clean and the visual rows)",
                              _sweep(lambda p: backbones_config(prof, p, perturbations=byovla_rows(prof)), [_byovla_around(control)]), backbone="openvla"))
-    n = len(prof.tasks) * probe_episodes_per_task(prof)  # the probe's clean episodes per backbone, run every time, in one process (half the sweeps' two workers)
-    items.append(Item("BYOVLA probe episodes around pi0 (clean)", "always run", episodes=n, byovla_episodes=n, byovla_per_min=byovla_rate("pi0") / 2))
-    items.append(Item("BYOVLA probe episodes around OpenVLA-style (clean)", "always run", episodes=n, byovla_episodes=n,
-                      episode_cost=BACKBONE_EPISODE_COST["openvla"], byovla_per_min=byovla_rate("openvla") / 2))
-    return items
+    pi0_item, pi0 = _finetune_item(prof, dataset, base, runs, "pi0", "baseline", prof.table1_seeds[0])
+    return items + [pi0_item, *_probe_items(prof, {"pi0": pi0, OPENVLA_COLUMNS[0]: control})]
+
+
+def _probe_items(prof: Profile, specs: dict[str, str | None], reports: Path = PROJECT_ROOT / "reports") -> list[Item]:
+    """06's probe episodes around each policy of ``specs``: none when the rows committed under
+    ``reports/<profile>/`` were made with these policies and settings
+    (:func:`robustvla.eval.byovla_probe.committed_probe`)."""
+    n = probe_episodes_per_task(prof)
+    if None not in specs.values():
+        settings = probe_settings(specs, prof.suite, prof.tasks, n, prof.resolution, prof.n_action_steps, prof.env_kwargs(), prof.eval_max_steps)
+        if committed_probe(Path(reports) / prof.name, settings) is not None:
+            return [Item("BYOVLA probe episodes (clean)", f"committed rows of these policies and settings ({PROBE_CSV})")]
+    episodes = len(prof.tasks) * n  # per policy, in one process: half the rate of the sweeps' two workers
+    return [Item(f"BYOVLA probe episodes around {label} (clean)", "missing", episodes=episodes, byovla_episodes=episodes, byovla_per_min=byovla_rate(BACKBONES[label]) / 2,
+                 episode_cost=BACKBONE_EPISODE_COST[BACKBONES[label]]) for label in specs]
 
 
 def _from_scratch_items(prof: Profile, runs: list, cfg, path: Path, demos_per_min: float, base_label: str, columns: dict[str, str]) -> tuple[list[Item], list[str | None]]:
@@ -442,7 +454,7 @@ def plan(profile: str | Profile, notebooks: list[str] | None = None) -> list[Not
     }
     plans["04_table1"] = [demos, base_item, *_table1_items(prof, dataset, base, runs)]
     plans["05_backbones"] = [demos, base_item, *_backbones_items(prof, dataset, base, runs)]
-    plans["06_openvla_table"] = [demos, *_openvla_items(prof, dataset, runs)]
+    plans["06_openvla_table"] = [demos, base_item, *_openvla_items(prof, dataset, base, runs)]
     plans["07_robust_sweep"] = [demos, base_item, *_robust_sweep_items(prof, dataset, base, runs)]
     plans["08_mixed"] = [demos, base_item, *_mixed_items(prof, dataset, base, runs)]
     plans["09_action_eps"] = [demos, base_item, *_action_eps_items(prof, dataset, base, runs)]

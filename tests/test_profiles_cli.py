@@ -136,9 +136,9 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     # smoke's Table 1: pi0, BYOVLA, w/o UCB, RobustVLA and the second seeds of pi0 and RobustVLA,
     # 18 rows x 1 task x 1 episode each; every fine-tune after the baseline (BYOVLA trains nothing)
     # 03 lists RobustVLA at both seeds and w/o UCB again (Table 1's own runs); 07, 08 and 11 list pi0 and RobustVLA again, 12 pi0; 09 pi0 and its three RobustVLA eps models;
-    # 05 the three backbones' controls, 06 OpenVLA-style's control and RobustVLA, 02 pi0's and OpenVLA-style's controls,
+    # 05 the three backbones' controls, 06 OpenVLA-style's control and RobustVLA and pi0's control (its probe), 02 pi0's and OpenVLA-style's controls,
     # 13 the FR5 pi0's control and RobustVLA, 14 both at each of the two demo counts; 10 pi0, RobustVLA and the three UCB variants; 15 LIBERO-long's control and RobustVLA
-    assert out.count("fine-tune (") == 5 + 3 + 2 + 2 + 2 + 1 + 4 + 3 + 2 + 2 + 2 + 4 + 5 + 2 and "train exp_coef=1.5 fine-tune (robustvla, 4 steps)" in out and "train eps=0.03 fine-tune" not in out and "train RobustVLA (seed 1) fine-tune (robustvla, 4 steps)" in out
+    assert out.count("fine-tune (") == 5 + 3 + 2 + 2 + 2 + 1 + 4 + 3 + 3 + 2 + 2 + 4 + 5 + 2 and "train exp_coef=1.5 fine-tune (robustvla, 4 steps)" in out and "train eps=0.03 fine-tune" not in out and "train RobustVLA (seed 1) fine-tune (robustvla, 4 steps)" in out
     assert "train eps=0.015 fine-tune (robustvla, 4 steps)" in out and "held-out demos libero_spatial_t0_1ep_64px_fast_s1: missing" in out
     assert "mixed-perturbation cells: 0/3 cells complete, 0/3 episodes (3 policies not trained yet)" in out
     assert "Table 1 cells at 1 paired episodes per (task, row): 0/108 cells complete, 0/108 episodes (6 policies not trained yet)" in out
@@ -159,7 +159,7 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert "demos libero_10_t0_1ep_64px_fast_s0: missing; to do: 1 demo episodes" in out and "train LIBERO-long RobustVLA fine-tune (robustvla, 4 steps): missing (after the baseline)" in out
     assert "LIBERO-long episodes: 0/10 cells complete, 0/10 episodes (2 policies not trained yet)" in out
     # 06's probe: clean BYOVLA episodes around pi0 and around OpenVLA-style, 1 per task at smoke, run every time
-    assert "BYOVLA probe episodes around OpenVLA-style (clean): always run; to do: 1 evaluation episodes (1 of them BYOVLA's)" in out
+    assert "BYOVLA probe episodes around OpenVLA-style (clean): missing; to do: 1 evaluation episodes (1 of them BYOVLA's)" in out
     assert "total: 10 demo episodes, 224 training steps and 296 evaluation episodes to compute" in out  # 05 and 06 on the smoke rows (clean + one per modality): 3 x 5, 2 x 5 and BYOVLA on 3, and 06's 2 probe episodes; 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
     assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []

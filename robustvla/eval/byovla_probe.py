@@ -13,11 +13,19 @@ outcome (a query with no task-irrelevant region in view would leave no row; ever
 shows at least the table and the walls). :func:`probe_summary` gives per policy: queries, edited queries, regions probed, the
 sensitive share, Delta's quartiles and the share of regions whose Delta is exactly 0 (a greedy
 token head whose argmax did not move).
+
+The rows are a deterministic measurement (seeded episodes and probe draws), so
+:func:`probe_or_committed` reuses the rows committed in a report folder when they were made with
+the same settings: BYOVLA's version around each policy (its checkpoint's content hash among it),
+the tasks, episodes and env settings (:func:`probe_settings`).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -37,6 +45,8 @@ def probe_episodes_per_task(profile) -> int:
     return PROBE_EPISODES.get(get_profile(profile).name, 2)
 
 
+#: the committed data of the probe in a report folder: one row per probed region, and how it was made
+PROBE_CSV, PROBE_RUN = "byovla_probe_queries.csv", "byovla_probe_run.json"
 PROBE_COLUMNS = ("policy", "spec", "task", "episode", "query", "region", "kind", "pixels", "delta", "sensitive", "edited", "success")
 
 
@@ -94,6 +104,46 @@ def probe_episodes(specs: dict[str, str], suite: str, tasks, episodes: int, reso
     return pd.DataFrame(rows, columns=list(PROBE_COLUMNS))
 
 
+def probe_settings(specs: dict[str, str], suite: str, tasks, episodes: int, resolution: int, n_action_steps: int,
+                   visuals: dict | None = None, max_steps: int | None = None) -> dict:
+    """What the probe's rows depend on, JSON-ready: BYOVLA's version around each policy of
+    ``specs`` (the wrapped checkpoint's content hash, BYOVLA's and OpenCV's versions) and the
+    episodes' settings, as :func:`probe_episodes` takes them."""
+    from robustvla.eval.harness import BYOVLA_PREFIX, policy_version
+
+    return {"versions": {label: policy_version(BYOVLA_PREFIX + spec) for label, spec in specs.items()}, "suite": suite, "tasks": [int(t) for t in tasks],
+            "episodes": int(episodes), "resolution": int(resolution), "n_action_steps": int(n_action_steps),
+            "visuals": {k: bool(v) for k, v in sorted((visuals or {}).items()) if k in ("lite", "fast_visuals")}, "max_steps": max_steps}
+
+
+def committed_probe(out_dir: str | Path, settings: dict) -> tuple[pd.DataFrame, dict] | None:
+    """The rows committed in ``out_dir`` and how they were made, when made with ``settings``; else None."""
+    from robustvla.reports import read_committed_csv
+
+    csv, run = Path(out_dir) / PROBE_CSV, Path(out_dir) / PROBE_RUN
+    if not (csv.exists() and run.exists()):
+        return None
+    made = json.loads(run.read_text())
+    return (read_committed_csv(csv), made) if made.get("settings") == settings else None
+
+
+def probe_or_committed(out_dir: str | Path, specs: dict[str, str], suite: str, tasks, episodes: int, resolution: int, n_action_steps: int,
+                       visuals: dict | None = None, max_steps: int | None = None, made: dict | None = None, progress: bool = True) -> tuple[pd.DataFrame, dict]:
+    """The probe's rows and how they were made: those committed in ``out_dir`` when their settings
+    are these (:func:`committed_probe`), else :func:`probe_episodes` run now, ``made`` (command,
+    machine) completed with the settings, the threshold and the minutes it took."""
+    from robustvla.baselines.byovla import BYOVLAConfig
+
+    settings = probe_settings(specs, suite, tasks, episodes, resolution, n_action_steps, visuals, max_steps)
+    found = committed_probe(out_dir, settings)
+    if found is not None:
+        return found
+    started = time.time()
+    rows = probe_episodes(specs, suite, tasks, episodes, resolution, n_action_steps, visuals, max_steps, progress=progress)
+    return rows, {**(made or {}), "policies": dict(specs), "suite": suite, "tasks": settings["tasks"], "episodes": int(episodes), "threshold": BYOVLAConfig().threshold,
+                  "minutes": round((time.time() - started) / 60, 1), "settings": settings}
+
+
 def probe_summary(rows: pd.DataFrame) -> pd.DataFrame:
     """Per policy (in order of appearance): queries, edited queries, regions probed, sensitive
     regions, Delta's quartiles and the share of regions with Delta exactly 0, overall and per kind.
@@ -142,4 +192,5 @@ def probe_markdown(summary: pd.DataFrame, made: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["PROBE_COLUMNS", "PROBE_EPISODES", "probe_episodes_per_task", "probe_episodes", "probe_markdown", "probe_summary"]
+__all__ = ["PROBE_COLUMNS", "PROBE_CSV", "PROBE_EPISODES", "PROBE_RUN", "committed_probe", "probe_episodes", "probe_episodes_per_task", "probe_markdown", "probe_or_committed",
+           "probe_settings", "probe_summary"]
