@@ -19,7 +19,8 @@ Committed data, per notebook:
   ``fig3c_backbones.png`` and ``fig_pi0_vs_fast.png``;
 - ``06_openvla_table``: ``openvla_table_episodes.csv`` and ``openvla_table_run.json`` ->
   ``openvla_table.md``, ``table7_openvla.png`` and ``fig4a_openvla.png``; ``byovla_probe_queries.csv``
-  (one row per region BYOVLA's probe scored) and ``byovla_probe_run.json`` -> ``byovla_probe.md``;
+  (one row per region BYOVLA's probe scored) and ``byovla_probe_run.json`` -> ``byovla_probe.md`` and
+  ``fig_byovla_probe.png``;
 - ``07_robust_sweep``: ``robust_sweep_episodes.csv`` (one row per episode) and
   ``robust_sweep_run.json`` -> ``robust_sweep.md`` and ``fig_robust_sweep.png``;
 - ``08_mixed``: ``mixed_episodes.csv`` (one row per episode) and ``mixed_run.json`` (how it was
@@ -431,15 +432,21 @@ def write_openvla_table_report(episodes: pd.DataFrame, out_dir: Path, profile: s
 
 
 def write_byovla_probe_report(rows: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict) -> list[Path]:
-    """``byovla_probe.md``: what BYOVLA's probe found per backbone in clean episodes
-    (:mod:`robustvla.eval.byovla_probe`), from one row per probed region saved beside it."""
+    """``byovla_probe.md`` and ``fig_byovla_probe.png``: what BYOVLA's probe found per backbone in
+    clean episodes (:mod:`robustvla.eval.byovla_probe`), from one row per probed region saved beside them."""
+    from robustvla.baselines.byovla import BYOVLAConfig
     from robustvla.eval.byovla_probe import probe_markdown, probe_summary
+    from robustvla.plots.byovla_probe import probe_figure
 
+    prof = get_profile(profile)
     out_dir = Path(out_dir)
     _save_episodes(out_dir, rows, made, PROBE_CSV, PROBE_RUN)
     md = out_dir / "byovla_probe.md"
-    md.write_text(probe_markdown(probe_summary(rows), made))
-    return [md]
+    md.write_text(probe_markdown(probe_summary(rows), made) + "\n![BYOVLA's probe per backbone](fig_byovla_probe.png)\n")
+    fig = out_dir / "fig_byovla_probe.png"
+    probe_figure(rows, made.get("threshold", BYOVLAConfig().threshold),
+                 title=f"BYOVLA's probe in clean episodes: {prof.suite} tasks {made.get('tasks', list(prof.tasks))}, profile {prof.name}").savefig(fig, dpi=120)
+    return [md, fig]
 
 
 def _rebuild_openvla_table(out_dir: Path, prof: Profile) -> list[Path]:

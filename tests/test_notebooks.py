@@ -220,7 +220,7 @@ def _check_openvla_table(out, prof):
     assert set(probe.kind) <= {"object", "background"} and (probe.delta >= 0).all() and (probe.sensitive == (probe.delta >= 0.002)).all()
     assert (probe.groupby(["policy", "task", "query"]).edited.first() == probe.groupby(["policy", "task", "query"]).sensitive.any()).all()  # edited exactly when a region is sensitive
     probe_report = (out / "byovla_probe.md").read_text()
-    assert f"| {control} | {len(prof.tasks)} | " in probe_report and "| pi0 | " in probe_report
+    assert f"| {control} | {len(prof.tasks)} | " in probe_report and "| pi0 | " in probe_report and (out / "fig_byovla_probe.png").stat().st_size > 1000
     _rebuild(prof, "06_openvla_table", out)
     assert (out / "openvla_table.md").read_text() == report and (out / "byovla_probe.md").read_text() == probe_report
 
