@@ -144,6 +144,13 @@ def probe_or_committed(out_dir: str | Path, specs: dict[str, str], suite: str, t
                   "minutes": round((time.time() - started) / 60, 1), "settings": settings}
 
 
+def edited_queries(rows: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
+    """Of one policy's rows: whether each query (task, episode, query) was edited, and each
+    episode's (task, episode) share of edited queries."""
+    per_query = rows.groupby(["task", "episode", "query"]).edited.first()
+    return per_query, per_query.groupby(level=["task", "episode"]).mean()
+
+
 def probe_summary(rows: pd.DataFrame) -> pd.DataFrame:
     """Per policy (in order of appearance): queries, edited queries, regions probed, sensitive
     regions, Delta's quartiles and the share of regions with Delta exactly 0, overall and per kind.
@@ -156,9 +163,8 @@ def probe_summary(rows: pd.DataFrame) -> pd.DataFrame:
     out = []
     for policy in dict.fromkeys(rows.policy):
         mine = rows[rows.policy == policy]
-        per_query = mine.groupby(["task", "episode", "query"]).edited.first()
+        per_query, share = edited_queries(mine)
         q25, q50, q75 = np.percentile(mine.delta, [25, 50, 75]) if len(mine) else (np.nan,) * 3
-        share = per_query.groupby(level=["task", "episode"]).mean()  # each episode's share of edited queries
         row = {"policy": policy, "episodes": len(share), "queries": len(per_query), "edited_queries": int(per_query.sum()),
                "episode_edited_min": float(share.min()), "episode_edited_max": float(share.max()), "regions": len(mine),
                "sensitive": int(mine.sensitive.sum()), "delta_q25": q25, "delta_median": q50, "delta_q75": q75, "zero_share": float((mine.delta == 0).mean()) if len(mine) else np.nan}
@@ -192,5 +198,5 @@ def probe_markdown(summary: pd.DataFrame, made: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["PROBE_COLUMNS", "PROBE_CSV", "PROBE_EPISODES", "PROBE_RUN", "committed_probe", "probe_episodes", "probe_episodes_per_task", "probe_markdown", "probe_or_committed",
+__all__ = ["PROBE_COLUMNS", "PROBE_CSV", "PROBE_EPISODES", "PROBE_RUN", "committed_probe", "edited_queries", "probe_episodes", "probe_episodes_per_task", "probe_markdown", "probe_or_committed",
            "probe_settings", "probe_summary"]

@@ -14,6 +14,7 @@ def probe_figure(rows, threshold: float, title: str | None = None):
     import matplotlib.pyplot as plt
     import seaborn as sns
 
+    from robustvla.eval.byovla_probe import edited_queries
     from robustvla.eval.stats import wilson_interval
 
     policies = list(dict.fromkeys(rows.policy))
@@ -36,9 +37,7 @@ def probe_figure(rows, threshold: float, title: str | None = None):
     left.set_ylabel("share of the policy's regions")
     left.legend(fontsize=7, loc="upper left")
     for i, p in enumerate(policies):
-        mine = rows[rows.policy == p]
-        per_query = mine.groupby(["task", "episode", "query"]).edited.first()
-        share = per_query.groupby(level=["task", "episode"]).mean()
+        per_query, share = edited_queries(rows[rows.policy == p])
         jitter = np.linspace(-0.15, 0.15, len(share)) if len(share) > 1 else np.zeros(len(share))
         right.scatter(i + jitter, 100 * share.to_numpy(float), s=14, color=colors[p], alpha=0.7, zorder=2)
         k, n = int(per_query.sum()), len(per_query)
