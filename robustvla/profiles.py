@@ -128,6 +128,15 @@ class Profile:
         return {f"profile.{k}": (",".join(map(str, v)) if isinstance(v, tuple) else v) for k, v in d.items()}
 
 
+def render_settings(env_kwargs: dict | None) -> dict[str, bool]:
+    """The render settings among ``envs.make`` keywords (``lite``, ``fast_visuals``), as booleans.
+
+    >>> render_settings({"resolution": 128, "lite": 1, "fast_visuals": True})
+    {'lite': True, 'fast_visuals': True}
+    """
+    return {k: bool(v) for k, v in (env_kwargs or {}).items() if k in ("lite", "fast_visuals")}
+
+
 # CI time: the smoke rows of the notebooks that evaluate all 18 rows for several policies beside
 # Table 1's (05, 06, 15; 02 sweeps the perturbed ones): clean and one row per modality (Table 1's smoke run keeps all 18)
 SMOKE_ROWS = ("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical")

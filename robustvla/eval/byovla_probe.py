@@ -30,6 +30,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from robustvla.profiles import render_settings
+
 #: clean BYOVLA episodes per task and backbone that 06_openvla_table's probe runs, per profile (default 2)
 PROBE_EPISODES = {"smoke": 1}
 
@@ -84,7 +86,7 @@ def probe_episodes(specs: dict[str, str], suite: str, tasks, episodes: int, reso
         raise ValueError("probe_episodes needs at least one policy: specs is {label: policy spec}")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1 per task, got {episodes}")
-    visuals = {k: bool(v) for k, v in (visuals or {}).items() if k in ("lite", "fast_visuals")}
+    visuals = render_settings(visuals)
     every = math.gcd(*(harness.steps_per_query(spec, n_action_steps) for spec in specs.values()))  # a fresh frame at every query of each
     rows = []
     bar = tqdm(total=len(tasks) * episodes * len(specs), desc="BYOVLA probe episodes", disable=not progress)
@@ -113,7 +115,7 @@ def probe_settings(specs: dict[str, str], suite: str, tasks, episodes: int, reso
 
     return {"versions": {label: policy_version(BYOVLA_PREFIX + spec) for label, spec in specs.items()}, "suite": suite, "tasks": [int(t) for t in tasks],
             "episodes": int(episodes), "resolution": int(resolution), "n_action_steps": int(n_action_steps),
-            "visuals": {k: bool(v) for k, v in sorted((visuals or {}).items()) if k in ("lite", "fast_visuals")}, "max_steps": max_steps}
+            "visuals": render_settings(visuals), "max_steps": max_steps}
 
 
 def committed_probe(out_dir: str | Path, settings: dict) -> tuple[pd.DataFrame, dict] | None:

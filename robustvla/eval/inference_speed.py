@@ -29,6 +29,7 @@ import numpy as np
 from robustvla.baselines.byovla import noise_floor
 from robustvla.eval import harness
 from robustvla.eval.rollout import _reset_policy, rollout
+from robustvla.profiles import render_settings
 
 PUBLISHED_RATIO = 50.6  # BYOVLA / RobustVLA time per episode (paper, Fig. 4b)
 
@@ -104,7 +105,7 @@ def measure_inference_speed(specs: dict[str, str], byovla_of: str | None = None,
     wrapped = byovla_of or next(iter(specs))
     if wrapped not in specs:
         raise ValueError(f"byovla_of {wrapped!r} is not a policy label; valid: {', '.join(specs)}")
-    visuals = {k: bool(v) for k, v in (visuals or {}).items() if k in ("lite", "fast_visuals")}
+    visuals = render_settings(visuals)
     env = envs.make(suite, task=task, resolution=resolution, **visuals)
     try:
         # render at every query of every policy (harness.steps_per_query); policy seconds exclude rendering
