@@ -170,3 +170,28 @@ def test_closing_one_env_leaves_another_envs_frames_unchanged():
         assert all(np.array_equal(before[k], after[k]) for k in before)
     finally:
         a.close()
+
+
+def test_a_build_makes_one_render_context_on_the_sim_it_keeps(monkeypatch):
+    """Making a render context uploads every texture to GL (1.3 s of a 3.7 s build on the
+    software renderer): a fast-visuals build makes one, on its final simulator, not a second one
+    for the sim it throws away (benchmarks/env_build.py: the time and the frames against LIBERO's
+    own construction)."""
+    from robosuite.utils import binding_utils
+
+    made = []
+    init = binding_utils.MjRenderContext.__init__
+
+    def counting(self, sim, *a, **k):
+        made.append(sim)
+        init(self, sim, *a, **k)
+
+    monkeypatch.setattr(binding_utils.MjRenderContext, "__init__", counting)
+    env = envs.make("libero_spatial", task=0, resolution=64, lite=True, fast_visuals=True)
+    try:
+        obs, _ = env.reset(seed=0, options={"init_state": 0})
+        sim = env.unwrapped.sim
+        assert made == [sim] and sim._render_context_offscreen is not None
+        assert all(img.std() > 5 for img in obs["pixels"].values())
+    finally:
+        env.close()

@@ -190,10 +190,16 @@ class LiberoEnv(SimCameraEnv, gym.Env):
 
     # ------------------------------------------------------------------ building
     def _build(self):
-        from libero.libero.envs import OffScreenRenderEnv  # heavy: robosuite
+        from libero.libero.envs.env_wrapper import ControlEnv  # heavy: robosuite
 
-        env = OffScreenRenderEnv(
+        # LIBERO's OffScreenRenderEnv, but its render context made once, on the final simulator:
+        # robosuite makes one at each (re)build of the sim that renders offscreen, and making one
+        # uploads every texture to the (software) GL, 1.3 s of a 3.7 s build at fast visuals,
+        # whose first sim is thrown away at once for the one with simplified meshes
+        env = ControlEnv(
             bddl_file_name=self.bddl_file,
+            has_renderer=False,
+            has_offscreen_renderer=False,  # turned on below, before the sim that stays is reset
             camera_heights=self.resolution,
             camera_widths=self.resolution,
             camera_names=[CAMERAS[c] for c in self.cameras],
@@ -202,6 +208,7 @@ class LiberoEnv(SimCameraEnv, gym.Env):
             ignore_done=True,  # episode limits are ours
             horizon=10**6,
         )
+        env.env.has_offscreen_renderer = True
         if self.fast_visuals:
             env.env.set_xml_processor(simplify_visual_meshes)
             env.env.reset_from_xml_string(env.env.model.get_xml())
