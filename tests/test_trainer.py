@@ -419,3 +419,30 @@ def test_a_run_is_keyed_by_content_not_by_where_its_data_and_start_live(fake_pat
     params = mlflow.get_run(tune.run_id).data.params
     assert params["train.dataset"] == str(fake_path) and params["init.source"] == f"mlflow:{base.run_id}"
     assert train(_args(fake_path, steps=2, seed=1), progress=False, out_dir=tmp_path / "other").run_id != base.run_id  # what it computes still keys it
+
+
+def test_a_finished_run_asked_for_again_skips_the_demos_until_their_files_change(fake_path, store, tmp_path, monkeypatch):
+    """Every notebook asks train() for the runs it evaluates: a call that an earlier call of the
+    process answered returns that run (the newest finished one with its params) without opening
+    the demos again, unless the demos' files changed or the run is gone from the store."""
+    import mlflow
+
+    import robustvla.robust.trainer as trainer_module
+
+    data = tmp_path / "data"
+    shutil.copytree(fake_path, data)
+    opened = []
+    real_open = trainer_module.open_dataset
+    monkeypatch.setattr(trainer_module, "open_dataset", lambda path: opened.append(path) or real_open(path))
+    args = _args(data, steps=2)
+    first = train(args, progress=False, out_dir=tmp_path / "a")
+    again = train(args, progress=False)
+    assert (again.run_id, again.reused, len(opened)) == (first.run_id, True, 1) and again.losses == pytest.approx(first.losses, rel=1e-6)
+    forced = train(args, progress=False, force=True, out_dir=tmp_path / "b")  # a newer finished run with the same params
+    assert (train(args, progress=False).run_id, len(opened)) == (forced.run_id, 2)
+    some_file = next(p for p in data.rglob("*.parquet"))
+    os.utime(some_file, ns=(some_file.stat().st_atime_ns, some_file.stat().st_mtime_ns + 10**9))
+    assert (train(args, progress=False).run_id, len(opened)) == (forced.run_id, 3)  # looked up the full way: same content, same run
+    mlflow.delete_run(forced.run_id)
+    assert (train(args, progress=False).run_id, len(opened)) == (first.run_id, 3)  # the newest finished run left
+    assert train(dataclasses.replace(args, seed=1), progress=False, out_dir=tmp_path / "c").run_id not in (first.run_id, forced.run_id)

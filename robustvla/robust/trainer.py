@@ -75,7 +75,7 @@ from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow, start_run
 from robustvla.track.bundles import IMPORTED_TAG
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, RESUMABLE_STATUSES, flatten_params, params_hash, training_run_name
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, RESUMABLE_STATUSES, find_run_by_hash, flatten_params, params_hash, tracking_uri, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
@@ -613,6 +613,9 @@ def train(
     # ---- setup: method, processes, data (all frames in RAM), policy, training state
     if num_threads:
         torch.set_num_threads(num_threads)
+    memo = None if force or int(os.environ.get("WORLD_SIZE", "1")) > 1 else _finished_memo_key(args, method_kwargs, reuse_imported)
+    if memo is not None and (known := _known_finished_run(memo, experiment_name(TRAIN_KIND, args.profile))) is not None:
+        return _finished_result(known)
     method = get_method(args.method, **(method_kwargs or {}))
     profile = get_profile(args.profile)
     accelerator = Accelerator(cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
@@ -639,6 +642,8 @@ def train(
     # changing how a profile evaluates never retrains its policies
     with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, {**profile.to_params(), **where}, reuse_imported) as (status, run_id):
         if status == "finished":
+            if memo is not None:
+                _FINISHED_RUNS[memo] = run_id
             return _finished_result(run_id)
         work = Path(out_dir) if out_dir is not None else PROJECT_ROOT / "outputs" / "train" / run_id
         if procs.main:
@@ -692,8 +697,50 @@ def train(
             _log_loss_curve(state.losses)
             register_training_run(run_id, args.policy, args.size, args.profile, args.method, args.identity(), args.dataset, args.init_from)
     accelerator.wait_for_everyone()
+    if memo is not None:
+        _FINISHED_RUNS[memo] = run_id
     final = work / "last" / "pretrained_model"
     return TrainResult(run_id, state.losses, final if final.exists() else None, log.steps_per_s, resumed_from)
+
+
+# The finished run each train() call of this process ended with, by what keys it (its arguments,
+# the method's overrides, the store, and the files of its data and start as they were): asking
+# again, as every notebook does for the runs it evaluates, skips opening the demos, sampling
+# their frames for the fingerprint and building the policy (0.8 s at smoke) when nothing changed.
+_FINISHED_RUNS: dict[tuple, str] = {}
+
+
+def _files_stamp(source: str | None):
+    """What tells a local folder's (or file's) content changed: every file's path, size and
+    modification time; anything else (``mlflow:<id>``, a hub id, None) as given."""
+    if source is None or not os.path.exists(source):
+        return source
+    root = Path(source)
+    files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
+    return tuple((str(p.relative_to(root)) if p != root else "", p.stat().st_size, p.stat().st_mtime_ns) for p in files)
+
+
+def _finished_memo_key(args: TrainArgs, method_kwargs: dict | None, reuse_imported: bool) -> tuple:
+    return (tracking_uri(), json.dumps(dataclasses.asdict(args), sort_keys=True, default=str), json.dumps(method_kwargs or {}, sort_keys=True, default=str),
+            bool(reuse_imported), _files_stamp(args.dataset), _files_stamp(args.init_from))
+
+
+def _known_finished_run(memo: tuple, experiment: str) -> str | None:
+    """The run an earlier call with ``memo`` ended with, when it is still finished in the store;
+    the newest finished run with its params hash if there is a newer one (what the full lookup
+    would return). None: look it up the full way."""
+    run_id = _FINISHED_RUNS.get(memo)
+    if run_id is None:
+        return None
+    try:
+        run = mlflow.get_run(run_id)
+    except mlflow.exceptions.MlflowException:
+        return None
+    key = run.data.tags.get(PARAMS_HASH_TAG)
+    if run.info.status != "FINISHED" or not key:
+        return None
+    newest = find_run_by_hash(experiment, key)
+    return newest.info.run_id if newest is not None else None
 
 
 def _tag_run(procs: _Processes, resumed_from: int | None, run_id: str) -> None:

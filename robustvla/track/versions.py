@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 from importlib import metadata
@@ -11,13 +12,20 @@ TRACKED_PACKAGES = ("lerobot", "torch", "mujoco", "robosuite", "hf-libero")
 
 
 def package_versions(packages: tuple[str, ...] = TRACKED_PACKAGES) -> dict[str, str]:
-    out = {}
+    """``{"version.<package>": version}`` ("absent" when not installed), read once per process
+    (every evaluated cell logs them: 18 ms a read)."""
+    return dict(_installed_versions(tuple(packages)))
+
+
+@functools.lru_cache(maxsize=None)
+def _installed_versions(packages: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    out = []
     for name in packages:
         try:
-            out[f"version.{name}"] = metadata.version(name)
+            out.append((f"version.{name}", metadata.version(name)))
         except metadata.PackageNotFoundError:
-            out[f"version.{name}"] = "absent"
-    return out
+            out.append((f"version.{name}", "absent"))
+    return tuple(out)
 
 
 def machine_description() -> str:
