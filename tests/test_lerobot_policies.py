@@ -167,11 +167,13 @@ def test_mismatched_features_are_named_before_any_episode(tmp_path, features, na
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["act", "act_ensemble", "diffusion"])
-def test_robustvla_eval_runs_a_lerobot_policy_clean_and_under_each_modality(checkpoints, tmp_path, mlflow_store, kind, capsys):
+def test_robustvla_eval_runs_a_lerobot_policy_clean_and_perturbed(checkpoints, tmp_path, mlflow_store, kind, capsys):
     from robustvla.cli import main
     from robustvla.eval.sweep import results_table
 
-    perts = ["clean", "action/gaussian", "observation/shift", "environment/lighting", "instruction/lexical"]
+    # every modality for ACT; the kinds that query at every step (their own action queues) on the
+    # rows that meet those queues, the actions and the frames (CI time: 10 full-visuals renders an episode)
+    perts = ["clean", "action/gaussian", "observation/shift"] + (["environment/lighting", "instruction/lexical"] if kind == "act" else [])
     rc = main(["eval", "--profile", "smoke", "--policy", f"lerobot:{checkpoints[kind]}", "--tasks", "0", "--episodes", "1", "--max-steps", "10",
                "--record", "0", "--perturbation", *perts, "--results-dir", str(tmp_path)])
     assert rc == 0, capsys.readouterr()
