@@ -65,6 +65,7 @@ class Profile:
     table1_seeds: tuple[int, ...] = (0, 1)  # training seeds of pi0 and RobustVLA (the other columns: the first)
     mixed_episodes: int = 50  # paired episodes per task of the mixed-perturbation comparison (Fig. 4c: >= 200 per policy over the tasks)
     table1_column_labels: tuple[str, ...] | None = None  # the Table 1 notebook's default columns (None: all of table1_columns())
+    table1_perturbations: tuple[str, ...] = ("all",)  # Table 1's rows: clean + the 17 at their paper defaults; smoke: SMOKE_TABLE1_ROWS
     # pi0 against RobustVLA under varying noise level (07_robust_sweep): (perturbation, its unified
     # levels) pairs on the paper's range (action 0.5-5%, images 3.9-35% of the largest value)
     robust_sweep_levels: tuple[tuple[str, tuple[float, ...]], ...] = (("action/gaussian", (0.005, 0.0125, 0.025, 0.05)), ("observation/gaussian", (0.039, 0.1, 0.2, 0.35)))
@@ -137,9 +138,12 @@ def render_settings(env_kwargs: dict | None) -> dict[str, bool]:
     return {k: bool(v) for k, v in (env_kwargs or {}).items() if k in ("lite", "fast_visuals")}
 
 
-# CI time: the smoke rows of the notebooks that evaluate all 18 rows for several policies beside
-# Table 1's (05, 06, 15; 02 sweeps the perturbed ones): clean and one row per modality (Table 1's smoke run keeps all 18)
+# CI time: the smoke rows of the notebooks that evaluate all 18 rows for several policies
+# (05, 06, 15; 02 sweeps the perturbed ones): clean and one row per modality; Table 1's smoke run
+# adds the other two unseen ones, so that every kind of its rows (a row, a modality's average, the
+# unseen group, all) and its render check have their perturbations
 SMOKE_ROWS = ("clean", "action/gaussian", "observation/gaussian", "environment/lighting", "instruction/lexical")
+SMOKE_TABLE1_ROWS = (*SMOKE_ROWS, "environment/external_force", "environment/irrelevant_objects")
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile(
@@ -182,6 +186,7 @@ PROFILES: dict[str, Profile] = {
         long_episodes=1,
         long_perturbations=SMOKE_ROWS,
         backbone_perturbations=SMOKE_ROWS,
+        table1_perturbations=SMOKE_TABLE1_ROWS,
         table1_column_labels=("pi0", "BYOVLA", "w/o UCB", "RobustVLA"),  # CI: the control, the run-time wrapper, one ablation, the method
     ),
     # the dataclass defaults are the cpu profile's sizes: it names only what differs from them

@@ -101,10 +101,14 @@ def _check_training_dynamics(out, prof):
 def _check_table1(out, prof):
     from robustvla.eval.table1 import Table1Run, table1_columns, write_table1_report
 
+    from robustvla.eval.sweep import expand_perturbations
+
     report = (out / "table1.md").read_text()
     rows = _table_rows(report.split("## The table")[1].split("\n## ")[0])
-    assert len(rows) == 18 + 4 + 1 + 1 and rows[0].startswith("| clean |") and rows[-2].startswith("| **unseen (force, objects, lighting)** |")
-    assert rows[-1].startswith("| **all 17 perturbations** |")
+    table_rows = expand_perturbations(list(prof.table1_perturbations), None)  # clean and the profile's perturbations
+    assert len(rows) == len(table_rows) + 4 + 1 + 1 and rows[0].startswith("| clean |") and rows[-2].startswith("| **unseen (force, objects, lighting)** |")
+    assert rows[-1].startswith(f"| **all {len(table_rows) - 1} perturbations** |")
+    assert f"clean plus {len(table_rows) - 1} of the 17 perturbations (" in report or len(table_rows) == 18
     run = Table1Run.load(out)
     assert [c.label for c in run.columns] == [c.label for c in table1_columns(prof)]  # the seven columns and the second seeds, in the paper's order
     evaluated = [c for c in run.columns if c.evaluated]
@@ -112,7 +116,7 @@ def _check_table1(out, prof):
     for c in run.columns:  # a column the harness cannot build yet (BYOVLA before its wrapper lands) is shown, not dropped
         assert c.evaluated or f"| {c.label} | {c.method} |" in report and c.status.startswith("not yet evaluated")
     eps = pd.read_csv(out / "table1_episodes.csv")
-    assert len(eps) == 18 * len(prof.tasks) * sum(c.episodes for c in evaluated) and set(eps.outcome) <= {"success", "failure", "error"}
+    assert len(eps) == len(table_rows) * len(prof.tasks) * sum(c.episodes for c in evaluated) and set(eps.outcome) <= {"success", "failure", "error"}
     assert set(eps.policy) == {c.label for c in evaluated} and eps.checkpoint.notna().all() and eps.run.notna().all()
     assert "A method difference smaller than the seed spread" in report or "seed spread is unknown" in report
     assert (out / "table1.png").stat().st_size > 1000 and (out / "table1_budget.csv").exists()
@@ -290,10 +294,13 @@ def _check_libero_long(out, prof):
 
 def _check_pi0_vs_byovla(out, prof):
     eps = pd.read_csv(out / "pi0_vs_byovla_episodes.csv")
-    assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == 18 * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
+    from robustvla.eval.sweep import expand_perturbations
+
+    table_rows = expand_perturbations(list(prof.table1_perturbations), None)  # Table 1's: clean and the profile's perturbations
+    assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == len(table_rows) * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
     report = (out / "pi0_vs_byovla.md").read_text()
     rows = _table_rows(report.split("## Per modality")[0])
-    assert len(rows) == 18 + 4 + 1 and rows[0].startswith("| clean |")
+    assert len(rows) == len(table_rows) + 4 + 1 and rows[0].startswith("| clean |")
     assert "The paper finds that BYOVLA helps on visual perturbations only" in report
     assert (out / "fig3b_pi0_vs_byovla.png").stat().st_size > 1000
     _rebuild(prof, "12_pi0_vs_byovla", out)

@@ -141,9 +141,9 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert out.count("fine-tune (") == 5 + 3 + 2 + 2 + 2 + 1 + 4 + 3 + 3 + 2 + 2 + 4 + 5 + 2 and "train exp_coef=1.5 fine-tune (robustvla, 4 steps)" in out and "train eps=0.03 fine-tune" not in out and "train RobustVLA (seed 1) fine-tune (robustvla, 4 steps)" in out
     assert "train eps=0.015 fine-tune (robustvla, 4 steps)" in out and "held-out demos libero_spatial_t0_1ep_64px_fast_s1: missing" in out
     assert "mixed-perturbation cells: 0/3 cells complete, 0/3 episodes (3 policies not trained yet)" in out
-    assert "Table 1 cells at 1 paired episodes per (task, row): 0/108 cells complete, 0/108 episodes (6 policies not trained yet)" in out
+    assert "Table 1 cells at 1 paired episodes per (task, row): 0/42 cells complete, 0/42 episodes (6 policies not trained yet)" in out
     # BYOVLA's episodes are counted apart, at their own (probe-bound) rate: its Table 1 column, its mixed cell
-    assert "0/108 episodes (6 policies not trained yet); to do: 108 evaluation episodes (18 of them BYOVLA's)" in out
+    assert "0/42 episodes (6 policies not trained yet); to do: 42 evaluation episodes (7 of them BYOVLA's)" in out
     assert "0/3 episodes (3 policies not trained yet); to do: 3 evaluation episodes (1 of them BYOVLA's)" in out
     from robustvla.eval.render_check import FULL_LABEL, TABLE1_LABEL, render_check_configs
     from robustvla.reproduce_plan import BYOVLA_EPISODES_PER_MIN, EVAL_EPISODES_PER_MIN, FULL_SCENE_EPISODES_PER_MIN, Item, _cells_item
@@ -160,7 +160,7 @@ def test_reproduce_plan_says_what_is_missing_and_computes_nothing(tmp_path, mlfl
     assert "LIBERO-long episodes: 0/10 cells complete, 0/10 episodes (2 policies not trained yet)" in out
     # 06's probe: clean BYOVLA episodes around pi0 and around OpenVLA-style, 1 per task at smoke, run every time
     assert "BYOVLA probe episodes around OpenVLA-style (clean): missing; to do: 1 evaluation episodes (1 of them BYOVLA's)" in out
-    assert "total: 10 demo episodes, 224 training steps and 296 evaluation episodes to compute" in out  # 05 and 06 on the smoke rows (clean + one per modality): 3 x 5, 2 x 5 and BYOVLA on 3, and 06's 2 probe episodes; 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
+    assert "total: 10 demo episodes, 224 training steps and 230 evaluation episodes to compute" in out  # 04 on its 7 smoke rows (clean, one per modality and the other two unseen ones): 6 x 7; 05 and 06 on the smoke rows (clean + one per modality): 3 x 5, 2 x 5 and BYOVLA on 3, and 06's 2 probe episodes; 10: 3 UCB variants x 4 steps, 5 models x 7 rows; 03 trains nothing of its own (it was 2 x 20 steps from scratch); 14: 1 + 3 demos, 2 x 20 + 4 x 4 steps, 32 trials; 13: 2 FR5 demos, 28 steps, 24 trials; 04: 3 render-check episodes
     assert not (tmp_path / "data").exists() and not (tmp_path / "results").exists()
     assert mlflow.search_runs(search_all_experiments=True, output_format="list") == []
 

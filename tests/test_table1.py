@@ -51,12 +51,19 @@ def test_mcnemar_matches_the_binomial_by_hand():
     assert mcnemar_exact([1, 1, 1, 0], [0, 0, 0, 0])["p_value"] == pytest.approx(0.25)  # 3 discordant, one side: 2 * 0.5^3
 
 
-def test_table1_config_covers_clean_and_the_17():
+def test_table1_config_covers_clean_and_the_17_and_the_smoke_subset():
+    from robustvla import perturbations as P
+    from robustvla.eval.specs import PerturbationSpec
     from robustvla.eval.sweep import expand_perturbations
+    from robustvla.perturbations.base import MODALITIES
+    from robustvla.profiles import SMOKE_TABLE1_ROWS
 
-    cfg = table1_config("smoke", ["random", "expert"])
-    assert cfg.tasks == [0] and cfg.episodes == 1 and cfg.record_episodes == 0
-    assert len(expand_perturbations(cfg.perturbations, cfg.levels)) == 18
+    cfg = table1_config("cpu", ["random", "expert"])
+    assert cfg.tasks == [0, 1, 2, 3] and cfg.record_episodes == 0
+    assert expand_perturbations(cfg.perturbations, cfg.levels) == ["clean", *P.names()]
+    smoke = table1_config("smoke", ["random", "expert"])
+    assert smoke.tasks == [0] and smoke.episodes == 1 and expand_perturbations(smoke.perturbations, smoke.levels) == list(SMOKE_TABLE1_ROWS)
+    assert {PerturbationSpec(r).modality for r in SMOKE_TABLE1_ROWS[1:]} == set(MODALITIES)  # every modality's average has a row
 
 
 def test_verdict_names_the_significant_rows_and_the_pooled_result(tmp_path):

@@ -39,11 +39,12 @@ from robustvla.profiles import get_profile
 
 
 def table1_config(profile, policies: list[str], episodes: int | None = None, workers: int | None = None) -> SweepConfig:
-    """Clean + the 17 perturbations at their paper defaults, on the profile's tasks."""
+    """The profile's Table 1 rows (``table1_perturbations``: clean + the 17 at their paper
+    defaults; smoke: a subset), on the profile's tasks."""
     prof = get_profile(profile)
     return SweepConfig.from_dict(
         {
-            **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": ["all"],
+            **profile_sweep_defaults(prof), "policies": list(policies), "perturbations": list(prof.table1_perturbations),
             "episodes": episodes or prof.table1_episodes, "workers": workers or prof.workers, "record_episodes": 0,
         }
     )

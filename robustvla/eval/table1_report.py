@@ -170,6 +170,8 @@ def table1_report(run, stats: Table1Statistics, training_md: str) -> str:
     missing = [f"{c.label} ({c.status.removeprefix('not yet evaluated').strip(' ()') or 'no results'})" for c in run.columns if not c.evaluated]
     params = "".join(f" -p {k}={v}" for k, v in run.parameters.items() if v is not None)
     n_rows = int((stats.versus_control.kind == "row").sum())
+    perturbed = sorted(set(run.episode_rows.perturbation) - {"clean"})
+    rows = "the 17 perturbations" if len(perturbed) in (0, 17) else f"{len(perturbed)} of the 17 perturbations ({', '.join(perturbed)})"
     return f"""# Table 1 (profile `{run.profile}`)
 
 {columns_verdict(stats, missing)}
@@ -179,7 +181,7 @@ def table1_report(run, stats: Table1Statistics, training_md: str) -> str:
 Every trained column starts from the same baseline `{run.baseline}` and trains {run.finetune_steps:,} steps (lr {run.finetune_lr:g}) on the same
 demonstrations with the same optimiser settings; the control {stats.control} is those same steps of the clean objective. This control is
 stricter than the paper's pi0 column, which is most likely the public checkpoint. BYOVLA is a run-time wrapper of the control policy, not a
-trained model. Tasks: {run.suite} {list(run.tasks)}; clean plus the 17 perturbations at their paper defaults (level 1.0). Episode i of a row
+trained model. Tasks: {run.suite} {list(run.tasks)}; clean plus {rows} at their paper defaults (level 1.0). Episode i of a row
 has the same init state and seed in every column, and a column with fewer episodes pairs on the common episode indices.
 Rates pool the tasks, with Wilson 95% intervals. Clean is left out of every average. "Unseen" means the input perturbations that are not
 training arms: external force, irrelevant objects and lighting. Differences are paired (column minus {stats.control}) with Newcombe's 95% interval
