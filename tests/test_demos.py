@@ -241,3 +241,40 @@ def test_two_workers_write_the_same_dataset_as_one(two_episode_dataset, tmp_path
     # a task that fails in its worker process stops the run with the same error as in one process
     with pytest.raises(DatasetError, match="successes on libero_spatial task"):
         generate_demos(tiny_config(tasks=(0, 1), episodes=1, max_steps=3, seed=5), root=tmp_path / "short", progress=False, workers=2)
+
+
+def test_a_rerun_after_a_failed_or_killed_generation_finishes_its_mlflow_run(tmp_path, mlflow_store, monkeypatch):
+    """A generation that raised leaves its MLflow run FAILED, one that was killed leaves it
+    RUNNING; the re-run, which resumes the dataset, reopens and finishes that run instead of
+    opening another beside it. The generation is stubbed: only the run's bookkeeping is under test
+    (the fault campaign kills real generations)."""
+    import mlflow
+
+    from robustvla.data import cli_demos
+    from robustvla.track import experiment_name
+
+    calls = []
+
+    def generate(cfg, root, progress, workers):
+        calls.append(cfg.name)
+        if len(calls) == 1:
+            raise OSError("No space left on device")
+        return tmp_path / "dataset"
+
+    manifest = {"expert_stats": {"0": {"successes": 2, "attempts": 3}}, "frames": 10, "episodes": ["a", "b"], "seconds": {"expert": 1.0}, "content_hash": "abc"}
+    monkeypatch.setattr(cli_demos, "generate_demos", generate)
+    monkeypatch.setattr(cli_demos, "verify_dataset", lambda path: manifest)
+    exp = experiment_name("demos", "smoke")
+
+    def runs():
+        return [(r.info.run_id, r.info.status) for r in mlflow.search_runs(experiment_names=[exp], output_format="list")]
+
+    with pytest.raises(OSError, match="No space"):
+        cli_demos.run_demos(tiny_config(), tmp_path, profile="smoke", progress=False)
+    ((first, status),) = runs()
+    assert status == "FAILED"
+    mlflow.MlflowClient().update_run(first, status="RUNNING")  # what a killed process leaves
+    cli_demos.run_demos(tiny_config(), tmp_path, profile="smoke", progress=False)
+    assert runs() == [(first, "FINISHED")] and mlflow.get_run(first).data.metrics["frames"] == 10
+    cli_demos.run_demos(tiny_config(episodes=3), tmp_path, profile="smoke", progress=False)  # another config: a run of its own
+    assert len(runs()) == 2 and {s for _, s in runs()} == {"FINISHED"}
