@@ -73,9 +73,9 @@ from robustvla.robust.data import InMemoryDemos, normalized_per_raw
 from robustvla.robust.lerobot_init import is_lerobot_spec, lerobot_pi0_processors, load_lerobot_pi0_weights
 from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
-from robustvla.track import experiment_name, setup_mlflow, start_run
+from robustvla.track import experiment_name, setup_mlflow
 from robustvla.track.bundles import IMPORTED_TAG
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, RESUMABLE_STATUSES, find_run_by_hash, flatten_params, params_hash, tracking_uri, training_run_name
+from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, find_run_by_hash, flatten_params, params_hash, start_or_resume_run, tracking_uri, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
@@ -441,16 +441,11 @@ def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool,
         if done:
             yield done[0], "finished"
             return
-    unfinished = _find_runs(experiment, params, RESUMABLE_STATUSES) if resume else []
-    if unfinished:
-        setup_mlflow(experiment)
-        with mlflow.start_run(run_id=unfinished[0].info.run_id) as run:
-            yield run, "resumed"
-    else:
-        for note in other_data_runs(experiment, params):
-            print(note)
-        with start_run(experiment, params, kind=TRAIN_KIND, run_name=run_name, context=context) as run:
-            yield run, "new"
+    with start_or_resume_run(experiment, params, kind=TRAIN_KIND, run_name=run_name, context=context, resume=resume) as (run, resumed):
+        if not resumed:
+            for note in other_data_runs(experiment, params):  # finished runs of other demonstrations: why this one trains anew
+                print(note)
+        yield run, "resumed" if resumed else "new"
 
 
 # what demonstrations of one config made on two machines may differ in (the expert's episodes can

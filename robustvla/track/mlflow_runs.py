@@ -211,20 +211,21 @@ def start_run(
 
 
 @contextlib.contextmanager
-def start_or_resume_run(experiment: str, params: Mapping[str, Any], kind: str | None = None, run_name: str | None = None) -> Iterator[mlflow.ActiveRun]:
-    """:func:`start_run`, unless a run with these params was left unfinished (RUNNING after its
-    process was killed, FAILED, KILLED): the newest of those is reopened, so a re-run that resumes
-    the work (a dataset's generation) finishes the run that began it instead of leaving it
-    RUNNING beside a new one."""
+def start_or_resume_run(experiment: str, params: Mapping[str, Any], kind: str | None = None, run_name: str | None = None,
+                        context: Mapping[str, Any] | None = None, resume: bool = True) -> Iterator[tuple[mlflow.ActiveRun, bool]]:
+    """(active run, resumed): :func:`start_run`, unless ``resume`` and a run with these params was
+    left unfinished (RUNNING after its process was killed, FAILED, KILLED): the newest of those is
+    reopened, so the re-run that resumes the work (a training, a dataset's generation) finishes the
+    run that began it instead of leaving it beside a new one."""
     key = params_hash(params)
-    left = [r for r in (find_run_by_hash(experiment, key, status) for status in RESUMABLE_STATUSES) if r is not None]
+    left = [r for r in (find_run_by_hash(experiment, key, status) for status in RESUMABLE_STATUSES) if r is not None] if resume else []
     if not left:
-        with start_run(experiment, params, kind=kind, run_name=run_name) as run:
-            yield run
+        with start_run(experiment, params, kind=kind, run_name=run_name, context=context) as run:
+            yield run, False
         return
     setup_mlflow(experiment)
     with mlflow.start_run(run_id=max(left, key=lambda r: r.info.start_time).info.run_id) as run:
-        yield run
+        yield run, True
 
 
 def get_or_compute(
