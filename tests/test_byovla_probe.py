@@ -16,9 +16,10 @@ def test_committed_probe_rows_are_reused_only_when_made_with_the_same_settings(t
     args = ({"e": "expert"}, "libero_spatial", [0], 1, 64, 5, {"lite": True, "fast_visuals": True})
     settings = bp.probe_settings(*args)
     assert settings["versions"]["e"].startswith("byovla-") and settings["tasks"] == [0]
-    write_byovla_probe_report(_rows(), tmp_path, "smoke", {"command": "c", "machine": "m", "episodes": 1, "threshold": 0.002, "settings": settings})
+    write_byovla_probe_report(_rows(), tmp_path, "smoke", {"command": "c", "machine": "m", "threshold": 0.002, "settings": settings})
     page = (tmp_path / "byovla_probe.md").read_text()
     assert "| e | 1 | 3 | 1 (33.3%) |" in page and "| 33.3% |" in page  # 1 of 3 queries edited; 1 of 3 regions at Delta exactly 0
+    assert "(libero_spatial tasks [0], 1 per task:" in page  # what ran, from the settings the rows were made with
     assert (tmp_path / "fig_byovla_probe.png").stat().st_size > 1000
 
     def must_not_run(*a, **k):

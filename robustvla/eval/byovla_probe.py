@@ -142,8 +142,7 @@ def probe_or_committed(out_dir: str | Path, specs: dict[str, str], suite: str, t
         return found
     started = time.time()
     rows = probe_episodes(specs, suite, tasks, episodes, resolution, n_action_steps, visuals, max_steps, progress=progress)
-    return rows, {**(made or {}), "policies": dict(specs), "suite": suite, "tasks": settings["tasks"], "episodes": int(episodes), "threshold": BYOVLAConfig().threshold,
-                  "minutes": round((time.time() - started) / 60, 1), "settings": settings}
+    return rows, {**(made or {}), "policies": dict(specs), "threshold": BYOVLAConfig().threshold, "minutes": round((time.time() - started) / 60, 1), "settings": settings}
 
 
 def edited_queries(rows: pd.DataFrame) -> tuple[pd.Series, pd.Series]:
@@ -179,10 +178,12 @@ def probe_summary(rows: pd.DataFrame) -> pd.DataFrame:
 
 
 def probe_markdown(summary: pd.DataFrame, made: dict) -> str:
-    """The report: per policy how often the probe flags a region and edits the frame."""
+    """The report: per policy how often the probe flags a region and edits the frame (``made``:
+    how the rows were made, the suite, tasks and episodes among its ``settings``)."""
+    settings = made.get("settings", {})
     lines = ["# What BYOVLA's probe finds in operation, per backbone (Table 1's BYOVLA(pi0), Table 7's BYOVLA(OpenVLA-style))", "",
              f"Made by `{made.get('command', '?')}` on {made.get('machine', '?')}. Clean episodes of BYOVLA around each policy, as the sweeps run it "
-             f"({made.get('suite', '?')} tasks {made.get('tasks', '?')}, {made.get('episodes', '?')} per task: episode i from init state i with seed i, the same for every policy). "
+             f"({settings.get('suite', '?')} tasks {settings.get('tasks', '?')}, {settings.get('episodes', '?')} per task: episode i from init state i with seed i, the same for every policy). "
              f"At every query the probe scores each task-irrelevant region; it is sensitive when its Delta >= {made.get('threshold', '?')} "
              "(env action units, translation, over the policy's executed steps; BYOVLA's published threshold, not tuned), and a query with a sensitive region "
              "has its frame edited (objects inpainted, backgrounds recoloured) before the policy's final call.", "",
