@@ -15,6 +15,7 @@ from pathlib import Path
 
 import mlflow
 
+from robustvla import perturbations as P
 from robustvla import pipeline
 from robustvla.data.demos import MANIFEST
 from robustvla.eval.archive import archive_dir, archived_episodes
@@ -343,11 +344,22 @@ def _noise_sweep_items(prof: Profile, dataset, base: str | None, runs: list) -> 
             _cells_item("Fig. 3a cells of OpenVLA-style", _sweep(lambda p: noise_sweep_config(prof, p[0], include_expert=False, episodes=prof.backbone_episodes), [openvla]), backbone="openvla")]
 
 
+def _rows_label(perturbations) -> str:
+    """A sweep's rows in words: ``clean + 17`` for Table 1's, else each row.
+
+    >>> _rows_label(["all"]), _rows_label(["clean", "action/gaussian"])
+    ('clean + 17', 'clean, action/gaussian')
+    """
+    rows = expand_perturbations(list(perturbations), None)
+    return "clean + 17" if rows == ["clean", *P.names()] else ", ".join(rows)
+
+
 def _backbones_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:
     """Fig. 3c: the backbones' baselines and controls, their cells on the profile's backbone rows, the pi0 / pi0-FAST level cells and the timing."""
     items, specs = _backbone_controls(prof, dataset, base, runs, tuple(BACKBONES))
+    rows = _rows_label(prof.backbone_perturbations)
     for label, spec in specs.items():
-        items.append(_cells_item(f"{label}'s cells ({'clean + 17' if 'all' in prof.backbone_perturbations else ', '.join(prof.backbone_perturbations)})", _sweep(lambda p: backbones_config(prof, p), [spec]), backbone=BACKBONES[label]))
+        items.append(_cells_item(f"{label}'s cells ({rows})", _sweep(lambda p: backbones_config(prof, p), [spec]), backbone=BACKBONES[label]))
     items.append(_cells_item("pi0 noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0"]])))
     items.append(_cells_item("pi0-FAST noise-level cells", _sweep(lambda p: fast_sweep_config(prof, p), [specs["pi0-FAST"]]), backbone="pi0_fast"))
     items.append(Item("timing the backbones", "always run", minutes=5))
