@@ -139,6 +139,9 @@ def test_a_committed_run_on_another_machines_demonstrations_is_reused_only_when_
     assert not train(_args(fewer, steps=1), progress=False, out_dir=tmp_path / "b3", reuse_imported=True).reused  # another config
     anew = train(_args(other), progress=False, out_dir=tmp_path / "b4")  # not asked
     assert not anew.reused and anew.run_id != here_base
+    # asked again (the process remembers the imported run it reused): a run on these very
+    # demonstrations exists now, and the lookup returns it, as the full one does
+    assert train(_args(other), progress=False, reuse_imported=True).run_id == anew.run_id
 
 
 def test_a_fresh_machine_reuses_the_committed_runs_without_building_demonstrations(tmp_path, monkeypatch, capsys):

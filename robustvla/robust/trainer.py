@@ -638,7 +638,7 @@ def train(
     with _shared_run(procs, experiment_name(TRAIN_KIND, args.profile), run_params, args, resume, force, {**profile.to_params(), **where}, reuse_imported) as (status, run_id):
         if status == "finished":
             if memo is not None:
-                _FINISHED_RUNS[memo] = run_id
+                _FINISHED_RUNS[memo] = (run_id, params_hash(run_params))
             return _finished_result(run_id)
         work = Path(out_dir) if out_dir is not None else PROJECT_ROOT / "outputs" / "train" / run_id
         if procs.main:
@@ -693,16 +693,17 @@ def train(
             register_training_run(run_id, args.policy, args.size, args.profile, args.method, args.identity(), args.dataset, args.init_from)
     accelerator.wait_for_everyone()
     if memo is not None:
-        _FINISHED_RUNS[memo] = run_id
+        _FINISHED_RUNS[memo] = (run_id, params_hash(run_params))
     final = work / "last" / "pretrained_model"
     return TrainResult(run_id, state.losses, final if final.exists() else None, log.steps_per_s, resumed_from)
 
 
-# The finished run each train() call of this process ended with, by what keys it (its arguments,
-# the method's overrides, the store, and the files of its data and start as they were): asking
-# again, as every notebook does for the runs it evaluates, skips opening the demos, sampling
-# their frames for the fingerprint and building the policy (0.8 s at smoke) when nothing changed.
-_FINISHED_RUNS: dict[tuple, str] = {}
+# What each train() call of this process ended with, by what keys it (its arguments, the
+# method's overrides, the store, and the files of its data and start as they were): the run and
+# the params hash the call computed from the data. Asking again, as every notebook does for the
+# runs it evaluates, skips opening the demos, sampling their frames for the fingerprint and
+# building the policy (0.8 s at smoke) when nothing changed.
+_FINISHED_RUNS: dict[tuple, tuple[str, str]] = {}
 
 
 def _files_stamp(source: str | None):
@@ -721,21 +722,22 @@ def _finished_memo_key(args: TrainArgs, method_kwargs: dict | None, reuse_import
 
 
 def _known_finished_run(memo: tuple, experiment: str) -> str | None:
-    """The run an earlier call with ``memo`` ended with, when it is still finished in the store;
-    the newest finished run with its params hash if there is a newer one (what the full lookup
-    would return). None: look it up the full way."""
-    run_id = _FINISHED_RUNS.get(memo)
-    if run_id is None:
+    """What the full lookup would return for a call an earlier one answered (``memo``): the
+    newest finished run with the params hash that call computed, else the run it reused on other
+    demonstrations (an imported bundle) while that is still finished and not deleted. None: look
+    it up the full way."""
+    entry = _FINISHED_RUNS.get(memo)
+    if entry is None:
         return None
+    run_id, key = entry
+    exact = find_run_by_hash(experiment, key)
+    if exact is not None:
+        return exact.info.run_id
     try:
         run = mlflow.get_run(run_id)
     except mlflow.exceptions.MlflowException:
         return None
-    key = run.data.tags.get(PARAMS_HASH_TAG)
-    if run.info.status != "FINISHED" or not key:
-        return None
-    newest = find_run_by_hash(experiment, key)
-    return newest.info.run_id if newest is not None else None
+    return run_id if run.info.status == "FINISHED" and run.info.lifecycle_stage == "active" else None
 
 
 def _tag_run(procs: _Processes, resumed_from: int | None, run_id: str) -> None:
