@@ -17,7 +17,7 @@ def run_demos(cfg: DemoConfig, root: Path | None, profile: str = "cpu", progress
     (``workers`` processes, one task each at a time; not a param: the dataset is the same); a
     generation that was killed left its run unfinished, and the re-run that resumes it finishes it."""
     params = {**cfg.to_dict(), "profile": profile, **package_versions()}
-    with start_or_resume_run(experiment_name("demos", profile), params, kind="demos", run_name=cfg.name):  # (run, resumed)
+    with start_or_resume_run(experiment_name("demos", profile), params, kind="demos", run_name=cfg.name):
         path = generate_demos(cfg, root=root, progress=progress, workers=workers)
         manifest = verify_dataset(path)
         for task, st in manifest["expert_stats"].items():
