@@ -59,6 +59,13 @@ def _check_perturbations(out, prof):
     assert len(rows) == len(prof.tasks) * 4  # each task's instruction and its 3 instruction perturbations
 
 
+def _table1_rows(prof) -> list[str]:
+    """Table 1's rows at ``prof``: clean and the profile's perturbations."""
+    from robustvla.eval.sweep import expand_perturbations
+
+    return expand_perturbations(list(prof.table1_perturbations), None)
+
+
 def _rebuild(prof, notebook, out):
     """What ``reproduce --from-committed`` does, and the committed data (tables, json) it rests on
     left byte-identical: a rebuild is a fixed point of its data."""
@@ -101,11 +108,9 @@ def _check_training_dynamics(out, prof):
 def _check_table1(out, prof):
     from robustvla.eval.table1 import Table1Run, table1_columns, write_table1_report
 
-    from robustvla.eval.sweep import expand_perturbations
-
     report = (out / "table1.md").read_text()
     rows = _table_rows(report.split("## The table")[1].split("\n## ")[0])
-    table_rows = expand_perturbations(list(prof.table1_perturbations), None)  # clean and the profile's perturbations
+    table_rows = _table1_rows(prof)
     assert len(rows) == len(table_rows) + 4 + 1 + 1 and rows[0].startswith("| clean |") and rows[-2].startswith("| **unseen (force, objects, lighting)** |")
     assert rows[-1].startswith(f"| **all {len(table_rows) - 1} perturbations** |")
     assert f"clean plus {len(table_rows) - 1} of the 17 perturbations (" in report or len(table_rows) == 18
@@ -294,9 +299,7 @@ def _check_libero_long(out, prof):
 
 def _check_pi0_vs_byovla(out, prof):
     eps = pd.read_csv(out / "pi0_vs_byovla_episodes.csv")
-    from robustvla.eval.sweep import expand_perturbations
-
-    table_rows = expand_perturbations(list(prof.table1_perturbations), None)  # Table 1's: clean and the profile's perturbations
+    table_rows = _table1_rows(prof)
     assert set(eps.policy) == {"pi0", "BYOVLA"} and len(eps) == len(table_rows) * len(prof.tasks) * (prof.table1_episodes + prof.table1_minor_episodes)
     report = (out / "pi0_vs_byovla.md").read_text()
     rows = _table_rows(report.split("## Per modality")[0])

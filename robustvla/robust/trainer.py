@@ -75,7 +75,7 @@ from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow
 from robustvla.track.bundles import IMPORTED_TAG
-from robustvla.track.mlflow_runs import PARAMS_HASH_TAG, find_run_by_hash, flatten_params, params_hash, start_or_resume_run, tracking_uri, training_run_name
+from robustvla.track.mlflow_runs import find_run_by_hash, flatten_params, params_hash, runs_with_hash, start_or_resume_run, tracking_uri, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
@@ -420,16 +420,11 @@ def _experiment_runs(experiment: str, filter_string: str) -> list:
     return mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], output_format="list")
 
 
-def _find_runs(experiment: str, params: dict, statuses) -> list:
-    runs = _experiment_runs(experiment, f"tags.`{PARAMS_HASH_TAG}` = '{params_hash(params)}'")
-    return [r for r in runs if r.info.status in statuses]
-
-
 @contextlib.contextmanager
 def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None, reuse_imported: bool = False):
     """(active run, 'new' | 'resumed' | 'finished')."""
     if not force:
-        done = _find_runs(experiment, params, ("FINISHED",))
+        done = runs_with_hash(experiment, params_hash(params), ("FINISHED",))
         if not done and reuse_imported:
             reusable = [(run, diff) for run, diff in _other_data_matches(experiment, params) if IMPORTED_TAG in run.data.tags and _same_recipe(diff)]
             if reusable:

@@ -155,6 +155,18 @@ def find_run_by_hash(experiment: str, key: str, status: str = "FINISHED") -> Run
     return runs[0] if runs else None
 
 
+def runs_with_hash(experiment: str, key: str, statuses: tuple[str, ...]) -> list[Run]:
+    """The runs of ``experiment`` tagged with params hash ``key`` whose status is among
+    ``statuses``, newest first (one search; none without the experiment)."""
+    setup_mlflow()
+    exp = mlflow.get_experiment_by_name(experiment)
+    if exp is None:
+        return []
+    runs = mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{key}'",
+                              order_by=["attributes.start_time DESC"], output_format="list")
+    return [r for r in runs if r.info.status in statuses]
+
+
 def origin_run_id(run: Run) -> str:
     """The id a run was trained under: its own, or for a run imported from a bundle the id it had
     on the machine that trained it. Policies are named by it (``mlflow:<origin id>``), so a cell
@@ -217,14 +229,13 @@ def start_or_resume_run(experiment: str, params: Mapping[str, Any], kind: str | 
     left unfinished (RUNNING after its process was killed, FAILED, KILLED): the newest of those is
     reopened, so the re-run that resumes the work (a training, a dataset's generation) finishes the
     run that began it instead of leaving it beside a new one."""
-    key = params_hash(params)
-    left = [r for r in (find_run_by_hash(experiment, key, status) for status in RESUMABLE_STATUSES) if r is not None] if resume else []
+    left = runs_with_hash(experiment, params_hash(params), RESUMABLE_STATUSES) if resume else []
     if not left:
         with start_run(experiment, params, kind=kind, run_name=run_name, context=context) as run:
             yield run, False
         return
     setup_mlflow(experiment)
-    with mlflow.start_run(run_id=max(left, key=lambda r: r.info.start_time).info.run_id) as run:
+    with mlflow.start_run(run_id=left[0].info.run_id) as run:
         yield run, True
 
 
