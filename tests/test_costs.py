@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -18,7 +19,10 @@ def test_new_episodes_are_those_written_after_the_run_started():
     text = "\n".join(cost_markdown(cost))
     assert "- Evaluation: 2 new episodes (1 on A (2.0 min of policy and env time); 1 on B (0.5 min of policy and env time)); 2 of the report's 4 were reused" in text
     assert cost["all_by_machine"] == {"A": {"episodes": 2, "compute_minutes": 3.0}, "B": {"episodes": 1, "compute_minutes": 0.5}, "not recorded": {"episodes": 1, "compute_minutes": 1.6}}
-    assert "- All 4 episodes the report rests on, whenever and wherever computed: 2 on A (3.0 min of policy and env time); 1 on B" in text
+    assert ("- All 4 episodes the report rests on, whenever and wherever computed: 2 on A (3.0 min of policy and env time); 1 on B (0.5 min of policy and env time); "
+            "1 on machines not recorded (written before 2026-12-22; 1.6 min of policy and env time).") in text
+    saved = json.loads(json.dumps({**cost, "all_by_machine": dict(reversed(cost["all_by_machine"].items()))}, sort_keys=True))
+    assert cost_markdown(saved) == cost_markdown(cost)  # the page a rebuild writes from the saved record, whatever order it keeps
     assert "- Training: none (no learned policy)." in text and cost_markdown(None) == []
     older_record = {k: v for k, v in cost.items() if k != "all_by_machine"}  # a committed run record from before the field: its page is unchanged
     assert "- All 4 episodes" not in "\n".join(cost_markdown(older_record))

@@ -72,12 +72,21 @@ def run_costs(episodes: pd.DataFrame, since: float, policies: dict[str, str] | N
 def _compute_by_machine(episodes: pd.DataFrame) -> dict:
     """``{machine: {"episodes", "compute_minutes"}}`` over ``episodes`` (policy + env seconds summed)."""
     seconds = pd.to_numeric(episodes["seconds"], errors="coerce").fillna(0.0) if "seconds" in episodes else pd.Series(0.0, index=episodes.index)
-    machines = episodes["machine"].fillna("not recorded") if "machine" in episodes else pd.Series("not recorded", index=episodes.index)
+    machines = episodes["machine"].fillna(NOT_RECORDED) if "machine" in episodes else pd.Series(NOT_RECORDED, index=episodes.index)
     return {m: {"episodes": int((machines == m).sum()), "compute_minutes": round(float(seconds[machines == m].sum()) / 60, 1)} for m in dict.fromkeys(machines)}
 
 
+NOT_RECORDED = "not recorded"  # the machine of an episode record written before records named it
+
+
 def _machines_text(by_machine: dict) -> str:
-    return "; ".join(f"{v['episodes']:,} on {m} ({v['compute_minutes']:,} min of policy and env time)" for m, v in by_machine.items())
+    """The machines by name, those not recorded last: the same text whatever order the record
+    keeps them in (a run record is saved with sorted keys, so a rebuild reads them sorted)."""
+    def text(m: str, v: dict) -> str:
+        minutes = f"{v['compute_minutes']:,} min of policy and env time"
+        return f"{v['episodes']:,} on machines not recorded (written before 2026-12-22; {minutes})" if m == NOT_RECORDED else f"{v['episodes']:,} on {m} ({minutes})"
+
+    return "; ".join(text(m, by_machine[m]) for m in sorted(by_machine, key=lambda m: (m == NOT_RECORDED, m)))
 
 
 def cost_markdown(cost: dict | None) -> list[str]:
