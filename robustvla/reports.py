@@ -300,7 +300,7 @@ def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str 
     """``tab:epsilon_ablation`` and ``fig:loss_success`` (``action_eps.md``,
     ``fig_loss_success.png``) from one row per episode and one held-out loss per model
     (``losses``; read from ``action_eps_losses.csv`` when None), all saved beside them."""
-    from robustvla.eval.action_eps import eps_markdown, eps_points, eps_success_table, loss_success_correlation
+    from robustvla.eval.action_eps import eps_markdown, eps_points, eps_success_table, eps_versus_control, loss_success_correlation
     from robustvla.plots.action_eps import loss_success_figure
 
     prof = get_profile(profile)
@@ -311,7 +311,7 @@ def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str 
     success = eps_success_table(episodes)
     points = eps_points(success, losses)
     corr = loss_success_correlation(points)
-    return _write_page(out_dir, made, "action_eps.md", eps_markdown(success, points, corr, prof, made), "fig_loss_success.png",
+    return _write_page(out_dir, made, "action_eps.md", eps_markdown(success, points, corr, prof, made, eps_versus_control(episodes)), "fig_loss_success.png",
                        loss_success_figure(points, corr, title=f"Loss vs action success: {prof.suite} tasks {list(prof.tasks)}, profile {prof.name}"))
 
 

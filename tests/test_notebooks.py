@@ -182,6 +182,7 @@ def _check_action_eps(out, prof):
     assert len(set(losses.spec)) == len(models)  # each eps its own run
     report = (out / "action_eps.md").read_text()
     assert "**action average**" in report and "| paper, action average |" in report
+    assert f"## Each model against pi0 on the 5 action rows (paired)" in report and all(f"| {m} | {len(prof.tasks) * 5 * prof.eps_ablation_episodes} |" in report for m in models[1:])
     averages = eps[eps.perturbation != "clean"].groupby("policy").success.mean()
     if averages.nunique() > 1:
         assert f"r stands on {len(models)} points" in report

@@ -20,7 +20,7 @@ import pandas as pd
 
 from robustvla import perturbations as P
 from robustvla.eval.costs import COST_EPISODE_COLUMNS
-from robustvla.eval.stats import wilson_interval
+from robustvla.eval.stats import holm, mcnemar_exact, paired_proportion_difference, points_text, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
@@ -161,7 +161,7 @@ def loss_success_correlation(points: pd.DataFrame, boot: int = 2000, seed: int =
     if n < 3 or np.ptp(x) == 0 or np.ptp(y) == 0:
         why = f"{n} models have both a loss and a success rate (3 are needed)" if n < 3 else \
             f"the {'loss' if np.ptp(x) == 0 else 'action-average success'} is the same for all {n} models, so r is undefined"
-        return {"points": n, "r": np.nan, "p_value": np.nan, "slope": np.nan, "intercept": np.nan, "r_low": np.nan, "r_high": np.nan, "boot_dropped": 0, "why": why}
+        return {"points": n, "r": np.nan, "p_value": np.nan, "slope": np.nan, "intercept": np.nan, "r_low": np.nan, "r_high": np.nan, "boot": 0, "boot_dropped": 0, "why": why}
     fit = stats.pearsonr(x, y)
     slope, intercept = np.polyfit(x, y, 1)
     rng = np.random.default_rng(seed)
@@ -174,7 +174,57 @@ def loss_success_correlation(points: pd.DataFrame, boot: int = 2000, seed: int =
         rs.append(np.corrcoef(x[i], y[i])[0, 1])
     lo, hi = (np.percentile(rs, [2.5, 97.5]) if rs else (np.nan, np.nan))
     return {"points": n, "r": float(fit.statistic), "p_value": float(fit.pvalue), "slope": float(slope), "intercept": float(intercept),
-            "r_low": float(lo), "r_high": float(hi), "boot_dropped": dropped, "why": ""}
+            "r_low": float(lo), "r_high": float(hi), "boot": boot, "boot_dropped": dropped, "why": ""}
+
+
+def eps_versus_control(eps: pd.DataFrame, control: str = CONTROL, rows=ACTION_ROWS) -> pd.DataFrame:
+    """Per model other than ``control``: its action average against the control's on the same
+    episodes (``rows`` pooled; pairs both finished), ``model - control`` with Newcombe's 95%
+    interval, the exact McNemar p, Holm's adjustment over the models, and the paper's difference
+    of action averages (``tab:epsilon_ablation``) where it has the model.
+
+    >>> e = pd.DataFrame({"policy": ["pi0"] * 4 + ["eps=0.03"] * 4, "perturbation": ["action/flip"] * 8, "task": 0,
+    ...                   "index": [0, 1, 2, 3] * 2, "outcome": "x", "success": [1, 0, 0, 0, 1, 1, 1, 0]})
+    >>> r = eps_versus_control(e).iloc[0]; r.policy, int(r.pairs), float(r["diff"]), round(float(r.paper_diff), 1)
+    ('eps=0.03', 4, 0.5, 8.8)
+    """
+    eps = eps[(eps.outcome != "error") & eps.perturbation.isin(rows)]
+    key = ["task", "perturbation", "index"]
+    base = eps[eps.policy == control][key + ["success"]]
+    out = []
+    for policy in [p for p in dict.fromkeys(eps.policy) if p != control]:
+        pairs = base.merge(eps[eps.policy == policy][key + ["success"]], on=key, suffixes=("_control", "_model"))
+        a, b = pairs.success_control.to_numpy(bool), pairs.success_model.to_numpy(bool)
+        diff = paired_proportion_difference(a, b)
+        paper = PAPER_ACTION_AVERAGE.get(policy, np.nan) - PAPER_ACTION_AVERAGE.get(control, np.nan)
+        out.append({"policy": policy, "pairs": len(pairs), "diff": diff["diff"], "ci_low": diff["ci_low"], "ci_high": diff["ci_high"],
+                    "mcnemar_p": mcnemar_exact(a, b)["p_value"] if len(pairs) else np.nan, "paper_diff": paper})
+    table = pd.DataFrame(out, columns=["policy", "pairs", "diff", "ci_low", "ci_high", "mcnemar_p", "paper_diff"])
+    table["holm_p"] = holm(table.mcnemar_p.to_numpy(float)) if len(table) else []
+    return table
+
+
+def versus_markdown(versus: pd.DataFrame, episodes_per_cell: int, control: str = CONTROL, alpha: float = 0.05) -> list[str]:
+    """The paired section of the report: one row per model and the verdict in words."""
+    lines = ["", f"## Each model against {control} on the 5 action rows (paired)", "",
+             f"Difference of action averages on the same episodes, model - {control}, with Newcombe's 95% interval; exact McNemar p, Holm-adjusted over the "
+             f"{len(versus)} models.", "", "| model | pairs | difference [95% CI] | McNemar p | Holm p | paper's difference |", "|---|---|---|---|---|---|"]
+    for r in versus.itertuples():
+        paper = f"{r.paper_diff:+.1f} pts" if np.isfinite(r.paper_diff) else ""
+        lines.append(f"| {r.policy} | {r.pairs} | {points_text(r.diff, r.ci_low, r.ci_high)} | {r.mcnemar_p:.3g} | {r.holm_p:.3g} | {paper} |")
+    if versus.empty:
+        return lines
+    resolved = versus[versus.holm_p < alpha]
+    said = [f"No model's action average is resolved from {control}'s (every Holm p >= {alpha})" if resolved.empty else
+            f"Resolved from {control}'s (Holm p < {alpha}): " + ", ".join(f"{r.policy} ({100 * r.diff:+.1f} pts)" for r in resolved.itertuples())]
+    papered = versus[np.isfinite(versus.paper_diff)]
+    inside = (papered.paper_diff / 100 >= papered.ci_low) & (papered.paper_diff / 100 <= papered.ci_high)
+    if len(papered):
+        said.append("the paper's difference lies " + "; ".join(
+            f"{'inside' if ok else 'outside'} the interval of {', '.join(papered.policy[inside == ok])}" for ok in (False, True) if (inside == ok).any()))
+    width = 100 * float((versus.ci_high - versus.ci_low).mean()) / 2
+    lines += ["", "; ".join(said) + f". One training seed per model and {episodes_per_cell} episodes per (task, row): a thin result (intervals of about +-{width:.0f} pts)."]
+    return lines
 
 
 def eps_points(success: pd.DataFrame, losses: pd.DataFrame) -> pd.DataFrame:
@@ -183,8 +233,9 @@ def eps_points(success: pd.DataFrame, losses: pd.DataFrame) -> pd.DataFrame:
     return avg.merge(losses, on="policy", how="inner")
 
 
-def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profile, made: dict) -> str:
-    """The report: the ablation table, the losses, the correlation and what it rests on."""
+def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profile, made: dict, versus: pd.DataFrame | None = None) -> str:
+    """The report: the ablation table, each model against pi0 (``versus``, :func:`eps_versus_control`),
+    the losses, the correlation and what it rests on."""
     prof = get_profile(profile)
     policies = list(dict.fromkeys(success.policy))
     lines = [
@@ -203,6 +254,8 @@ def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profil
             cells.append("" if r.empty or not r.episodes.iloc[0] else f"{100 * r.success.iloc[0]:.0f} [{100 * r.ci_low.iloc[0]:.0f}, {100 * r.ci_high.iloc[0]:.0f}]")
         lines.append(f"| {'**action average**' if row == 'action average' else row} | " + " | ".join(cells) + " |")
     lines.append("| paper, action average | " + " | ".join(f"{PAPER_ACTION_AVERAGE[p]:.1f}" if p in PAPER_ACTION_AVERAGE else "" for p in policies) + " |")
+    if versus is not None:
+        lines += versus_markdown(versus, made.get("episodes_per_task_row", "?"))
     lines += ["", f"## Adversarial flow-matching loss on held-out frames (eq. 4, eps {made.get('loss_eps', LOSS_EPS)} in `{made.get('loss_space', '?')}` units, "
               f"{made.get('loss_steps', LOSS_STEPS)} PGD steps, the same frames and draws for every model)", "",
               "| model | held-out frames | adversarial loss [SE] | clean loss [SE] | action-average success |", "|---|---|---|---|---|"]
@@ -213,10 +266,10 @@ def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profil
         lines.append(f"Not computed: {corr['why']}.")
     else:
         lines.append(f"Pearson r = {corr['r']:+.2f} (p = {corr['p_value']:.3g}), bootstrap 95% interval over the models [{corr['r_low']:+.2f}, {corr['r_high']:+.2f}] "
-                     f"({corr['boot_dropped']} degenerate resamples dropped), fitted line success = {corr['slope']:+.3f} x loss {corr['intercept']:+.3f}. "
+                     f"({corr['boot_dropped']:,} of {corr['boot']:,} resamples dropped: fewer than 3 distinct models), fitted line success = {corr['slope']:+.3f} x loss {corr['intercept']:+.3f}. "
                      f"r stands on {corr['points']} points, one per model; the paper's r = {PAPER_R} on about four. With so few points the interval, not r, is the result.")
     return "\n".join(lines) + "\n"
 
 
 __all__ = ["ACTION_ROWS", "CONTROL", "EPS_EPISODE_COLUMNS", "EPS_ROWS", "LOSS_EPS", "PAPER_ACTION_AVERAGE", "PAPER_R", "LOSS_STEPS", "eps_config", "eps_episode_rows", "eps_label", "eps_losses", "eps_markdown",
-           "eps_model_kwargs", "eps_models", "eps_points", "eps_success_table", "loss_success_correlation", "other_eps_space", "table1_eps_space"]
+           "eps_model_kwargs", "eps_models", "eps_points", "eps_success_table", "eps_versus_control", "loss_success_correlation", "other_eps_space", "table1_eps_space"]

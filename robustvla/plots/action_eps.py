@@ -11,7 +11,7 @@ def loss_success_figure(points, corr: dict, title: str | None = None):
     import matplotlib.pyplot as plt
     import seaborn as sns
 
-    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+    fig, ax = plt.subplots(figsize=(7.6, 3.8))
     colors = sns.color_palette("colorblind", n_colors=max(3, len(points)))
     for c, r in zip(colors, points.itertuples()):
         yerr = [[100 * (r.success - r.ci_low)], [100 * (r.ci_high - r.success)]]
@@ -23,7 +23,7 @@ def loss_success_figure(points, corr: dict, title: str | None = None):
     ax.set_xlabel("held-out adversarial flow-matching loss (eq. 4, +- SE)")
     ax.set_ylabel("action-row success (%, 95% CI)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0)  # beside the axes: never over a point
     if title:
         ax.set_title(title, fontsize=9)
     fig.tight_layout()
