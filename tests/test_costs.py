@@ -40,7 +40,7 @@ def test_a_run_started_after_the_report_is_trained_by_it(mlflow_store):
     now, later = training_costs(policies, before), training_costs(policies, time.time() + 60)
     assert [t["label"] for t in now] == ["pi0"] and now[0]["trained_now"] and not later[0]["trained_now"]
     text = "\n".join(cost_markdown(run_costs(pd.DataFrame({"finished_at": [], "seconds": [], "machine": []}), before, policies)))
-    assert f"- Training: pi0 (0.0 min, run `{run.info.run_id}`) trained by this run." in text
+    assert f"- Training: pi0 (0.0 min, run `{run.info.run_id}`) trained by this run (minutes from the run's start to its end" in text
 
 
 def test_a_fine_tunes_start_is_counted_once_after_the_policies(mlflow_store):

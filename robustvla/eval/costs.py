@@ -104,7 +104,8 @@ def cost_markdown(cost: dict | None) -> list[str]:
     trained = [t for t in cost["training"] if t["trained_now"]]
     found = [t for t in cost["training"] if not t["trained_now"]]
     if trained:
-        lines.append("- Training: " + ", ".join(f"{t['label']} ({t['minutes']:,} min, run `{t['run']}`)" for t in trained) + " trained by this run.")
+        lines.append("- Training: " + ", ".join(f"{t['label']} ({t['minutes']:,} min, run `{t['run']}`)" for t in trained)
+                     + " trained by this run (minutes from the run's start to its end: a run resumed after a stop counts the time between).")
     if found:
         lines.append(f"- Training reused: {', '.join(t['label'] for t in found)} (already trained).")
     elif not trained:
