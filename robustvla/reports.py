@@ -53,6 +53,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from robustvla.eval.action_eps import EPS_CSV, EPS_LOSSES, EPS_RUN
 from robustvla.eval.byovla_probe import PROBE_CSV, PROBE_RUN
 from robustvla.eval.mixed import MIXED_COLUMNS, PAPER_GAIN, mixed_markdown, mixed_statistics
 from robustvla.eval.noise_sweep import EXPERT_LABEL, noise_sweep_markdown, noise_sweep_table
@@ -293,7 +294,6 @@ def _rebuild_robust_sweep(out_dir: Path, prof: Profile) -> list[Path]:
     return _rebuild_episodes(out_dir, prof, ROBUST_SWEEP_CSV, ROBUST_SWEEP_RUN, write_robust_sweep_report)
 
 
-EPS_CSV, EPS_RUN, EPS_LOSSES = "action_eps_episodes.csv", "action_eps_run.json", "action_eps_losses.csv"
 
 
 def write_action_eps_report(episodes: pd.DataFrame, out_dir: Path, profile: str | Profile, made: dict, losses: pd.DataFrame | None = None) -> list[Path]:

@@ -21,7 +21,7 @@ from robustvla.data.demos import MANIFEST
 from robustvla.eval.archive import archive_dir, archived_episodes
 from robustvla.eval.harness import BYOVLA_PREFIX, episode_outcome, results_dir, scan_episodes
 from robustvla.eval.sweep import SweepConfig, build_cells, expand_perturbations, noise_sweep_config
-from robustvla.eval.action_eps import eps_config, eps_model_kwargs
+from robustvla.eval.action_eps import EPS_LOSSES, committed_losses, eps_config, eps_model_kwargs, loss_settings
 from robustvla.eval.ucb_ablation import ucb_config, ucb_model_kwargs
 from robustvla.eval.backbones import BACKBONES, OPENVLA_COLUMNS, backbones_config, byovla_rows, fast_sweep_config
 from robustvla.eval.byovla_probe import PROBE_CSV, committed_probe, probe_episodes_per_task, probe_settings
@@ -304,12 +304,20 @@ def _action_eps_items(prof: Profile, dataset, base: str | None, runs: list) -> l
     """The eps ablation's models (pi0 and RobustVLA at each eps, the eps 0.03 ones Table 1's),
     the held-out demonstrations, and the cells of clean and the action rows."""
     items, specs = _variant_items(prof, dataset, base, runs, eps_model_kwargs(prof))
+    items.append(_cells_item("clean and action-row cells of the eps models", _sweep(lambda p: eps_config(prof, p), specs)))
+    return items + _heldout_loss_items(prof, dict(zip(eps_model_kwargs(prof), specs)))
+
+
+def _heldout_loss_items(prof: Profile, specs: dict[str, str | None], reports: Path = PROJECT_ROOT / "reports") -> list[Item]:
+    """09's held-out demonstrations and losses: none when the losses committed under
+    ``reports/<profile>/`` were measured on these models with these settings
+    (:func:`robustvla.eval.action_eps.committed_losses`)."""
+    if None not in specs.values() and committed_losses(Path(reports) / prof.name, loss_settings(prof, specs)) is not None:
+        return [Item("held-out adversarial loss of each model", f"committed losses of these models and settings ({EPS_LOSSES})")]
     held = pipeline.heldout_demo_config(prof)
     done = (pipeline.demos_path(prof).parent / held.name / MANIFEST).exists()
-    items.append(Item(f"held-out demos {held.name}", "complete" if done else "missing", demos=0 if done else held.episodes * len(held.tasks)))
-    items.append(_cells_item("clean and action-row cells of the eps models", _sweep(lambda p: eps_config(prof, p), specs)))
-    items.append(Item("held-out adversarial loss of each model", "always run", minutes=2 * len(specs)))
-    return items
+    return [Item(f"held-out demos {held.name}", "complete" if done else "missing", demos=0 if done else held.episodes * len(held.tasks)),
+            Item("held-out adversarial loss of each model", "missing", minutes=2 * len(specs))]
 
 
 def _ucb_ablation_items(prof: Profile, dataset, base: str | None, runs: list) -> list[Item]:

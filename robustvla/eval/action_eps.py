@@ -32,6 +32,7 @@ PAPER_ACTION_AVERAGE = {"pi0": 44.5, "eps=0.015": 51.8, "eps=0.03": 53.3, "eps=0
 PAPER_R = -0.953
 LOSS_EPS = 0.03  # the fixed ball of the held-out loss, for every model
 LOSS_STEPS = 3
+EPS_CSV, EPS_RUN, EPS_LOSSES = "action_eps_episodes.csv", "action_eps_run.json", "action_eps_losses.csv"  # the report's data, committed beside it
 EPS_EPISODE_COLUMNS = ("policy", "spec", "checkpoint", "suite", "task", "perturbation", "index", "init_state", "seed", "outcome", "success", "length", "failure_reason", *COST_EPISODE_COLUMNS)  # the last: when and where each was computed (robustvla.eval.costs)
 
 
@@ -127,6 +128,42 @@ def eps_losses(profile, labels: dict[str, str], space: str | None = None, eps: f
                                        action_units=units, seed=seed)
         rows.append({"policy": label, "spec": spec, **got})
     return pd.DataFrame(rows)
+
+
+def loss_settings(profile, labels: dict[str, str], space: str | None = None, eps: float = LOSS_EPS, steps: int = LOSS_STEPS, frames: int | None = None, seed: int = 0) -> dict:
+    """What :func:`eps_losses` of ``labels`` depends on, JSON-ready: each model's checkpoint
+    version (content-hashed, the same on every machine), the training and held-out demonstrations
+    (by name: tasks, episodes, resolution, seed), the frames, the ball and the draws' seed."""
+    from robustvla import pipeline
+    from robustvla.eval.harness import policy_version
+
+    prof = get_profile(profile)
+    return {"versions": {label: policy_version(spec) for label, spec in labels.items()}, "train_demos": pipeline.demo_config(prof).name,
+            "heldout_demos": pipeline.heldout_demo_config(prof).name, "frames": int(frames or prof.heldout_loss_frames), "eps": eps,
+            "space": space or table1_eps_space(), "steps": steps, "seed": seed}
+
+
+def committed_losses(out_dir, settings: dict) -> pd.DataFrame | None:
+    """The held-out losses committed in ``out_dir`` when they were measured with ``settings``
+    (:func:`loss_settings`, kept in the run record as ``loss_settings``); else None."""
+    import json
+    from pathlib import Path
+
+    from robustvla.reports import read_committed_csv
+
+    csv, run = Path(out_dir) / EPS_LOSSES, Path(out_dir) / EPS_RUN
+    if not (csv.exists() and run.exists()):
+        return None
+    return read_committed_csv(csv) if json.loads(run.read_text()).get("loss_settings") == settings else None
+
+
+def eps_losses_or_committed(profile, labels: dict[str, str], out_dir, frames: int | None = None) -> tuple[pd.DataFrame, dict]:
+    """(losses, their settings): those committed in ``out_dir`` when measured with these settings
+    (a fresh clone makes neither the held-out demonstrations nor the 10 minutes of PGD), else
+    :func:`eps_losses` now."""
+    settings = loss_settings(profile, labels, frames=frames)
+    found = committed_losses(out_dir, settings)
+    return (found if found is not None else eps_losses(profile, labels, frames=frames)), settings
 
 
 def eps_success_table(eps: pd.DataFrame, rows=EPS_ROWS, pooled: tuple[str, tuple[str, ...]] = ("action average", ACTION_ROWS)) -> pd.DataFrame:
@@ -271,5 +308,5 @@ def eps_markdown(success: pd.DataFrame, points: pd.DataFrame, corr: dict, profil
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["ACTION_ROWS", "CONTROL", "EPS_EPISODE_COLUMNS", "EPS_ROWS", "LOSS_EPS", "PAPER_ACTION_AVERAGE", "PAPER_R", "LOSS_STEPS", "eps_config", "eps_episode_rows", "eps_label", "eps_losses", "eps_markdown",
+__all__ = ["ACTION_ROWS", "CONTROL", "EPS_CSV", "EPS_EPISODE_COLUMNS", "EPS_LOSSES", "EPS_ROWS", "EPS_RUN", "committed_losses", "eps_losses_or_committed", "loss_settings", "LOSS_EPS", "PAPER_ACTION_AVERAGE", "PAPER_R", "LOSS_STEPS", "eps_config", "eps_episode_rows", "eps_label", "eps_losses", "eps_markdown",
            "eps_model_kwargs", "eps_models", "eps_points", "eps_success_table", "eps_versus_control", "loss_success_correlation", "other_eps_space", "table1_eps_space"]
