@@ -225,13 +225,13 @@ def eps_versus_control(eps: pd.DataFrame, control: str = CONTROL, rows=ACTION_RO
     >>> r = eps_versus_control(e).iloc[0]; r.policy, int(r.pairs), float(r["diff"]), round(float(r.paper_diff), 1)
     ('eps=0.03', 4, 0.5, 8.8)
     """
-    eps = eps[(eps.outcome != "error") & eps.perturbation.isin(rows)]
-    key = ["task", "perturbation", "index"]
-    base = eps[eps.policy == control][key + ["success"]]
+    from robustvla.eval.table1 import paired_episodes
+
+    eps = eps[eps.perturbation.isin(rows)]
     out = []
     for policy in [p for p in dict.fromkeys(eps.policy) if p != control]:
-        pairs = base.merge(eps[eps.policy == policy][key + ["success"]], on=key, suffixes=("_control", "_model"))
-        a, b = pairs.success_control.to_numpy(bool), pairs.success_model.to_numpy(bool)
+        pairs = paired_episodes(eps, control, policy)
+        a, b = pairs.a.to_numpy(bool), pairs.b.to_numpy(bool)
         diff = paired_proportion_difference(a, b)
         paper = PAPER_ACTION_AVERAGE.get(policy, np.nan) - PAPER_ACTION_AVERAGE.get(control, np.nan)
         out.append({"policy": policy, "pairs": len(pairs), "diff": diff["diff"], "ci_low": diff["ci_low"], "ci_high": diff["ci_high"],

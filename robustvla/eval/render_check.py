@@ -26,7 +26,7 @@ from robustvla import perturbations as P
 from robustvla.eval.harness import results_dir
 from robustvla.eval.stats import mcnemar_exact, paired_proportion_difference
 from robustvla.eval.sweep import SweepConfig, build_cells, episode_table, run_sweep
-from robustvla.eval.table1 import _pair as pair_episodes, table1_config
+from robustvla.eval.table1 import paired_episodes, table1_config
 
 ROWS = ("clean", "environment/lighting", "environment/irrelevant_objects")
 FULL_SCENE = {"fast_visuals": False, "lite": False}  # the meshes LIBERO ships, shadows and reflections on
@@ -70,7 +70,7 @@ def render_check_table(episodes: pd.DataFrame) -> pd.DataFrame:
     the exact McNemar p."""
     if episodes.empty:
         raise ValueError("no stored episodes for the render check")
-    pairs = pair_episodes(episodes.assign(policy=episodes.scene), TABLE1_LABEL, FULL_LABEL)  # Table 1's pairing, the scene in the policy's place
+    pairs = paired_episodes(episodes.assign(policy=episodes.scene), TABLE1_LABEL, FULL_LABEL)  # Table 1's pairing, the scene in the policy's place
     errors = episodes[episodes.outcome == "error"]
     rows = []
     for row in [r for r in ROWS if r in set(pairs.perturbation)] + sorted(set(pairs.perturbation) - set(ROWS)):

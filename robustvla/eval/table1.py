@@ -50,7 +50,7 @@ def table1_config(profile, policies: list[str], episodes: int | None = None, wor
     )
 
 
-def _pair(eps: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
+def paired_episodes(eps: pd.DataFrame, a: str, b: str) -> pd.DataFrame:
     """Episodes both policies finished (success or failure, never an error), side by side
     (keyed by task and episode index)."""
     key = ["task", "perturbation", "index"]
@@ -92,7 +92,7 @@ def paired_table_from_episodes(eps: pd.DataFrame, a: str, b: str) -> pd.DataFram
     ``b_errors``; a row with one is not ``complete``."""
     if eps.empty:
         raise ValueError("no finished episodes in these cells")
-    pairs = _pair(eps, a, b)
+    pairs = paired_episodes(eps, a, b)
     if pairs.empty:
         raise ValueError(f"no episode was finished by both {a} and {b}")
     errors = eps[(eps.outcome == "error") & eps.policy.isin([a, b])]
