@@ -18,20 +18,14 @@ from pathlib import Path
 
 import yaml
 
+from robustvla.render_backend import set_render_backend
+
 
 def cache_root() -> Path:
     """``$ROBUSTVLA_CACHE`` (default ``~/.cache/robustvla``): every cache of the package lives
     under it (LIBERO's config, fast visuals, distractor BDDLs). Read at each call, so that a test
     or a user who moves it after import is followed everywhere at once."""
     return Path(os.environ.get("ROBUSTVLA_CACHE") or Path.home() / ".cache" / "robustvla")
-
-
-def set_render_backend() -> str:
-    """``MUJOCO_GL=egl`` (and the matching ``PYOPENGL_PLATFORM``) unless already chosen."""
-    backend = os.environ.setdefault("MUJOCO_GL", "egl")
-    if backend in ("egl", "osmesa"):
-        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
-    return backend
 
 
 def _package_dir(name: str) -> Path:
