@@ -11,7 +11,7 @@ from robustvla.eval.action_eps import ACTION_ROWS, eps_versus_control, versus_ma
 
 
 def _episodes(successes: dict[str, list[int]], row: str = ACTION_ROWS[0]) -> pd.DataFrame:
-    return pd.concat([pd.DataFrame({"policy": p, "perturbation": row, "task": 0, "index": range(len(s)), "outcome": "done", "success": s})
+    return pd.concat([pd.DataFrame({"policy": p, "perturbation": row, "suite": "libero_spatial", "task": 0, "index": range(len(s)), "outcome": ["success" if x else "failure" for x in s], "success": s})
                       for p, s in successes.items()], ignore_index=True)
 
 

@@ -20,7 +20,7 @@ import pandas as pd
 
 from robustvla import perturbations as P
 from robustvla.eval.costs import COST_EPISODE_COLUMNS
-from robustvla.eval.stats import holm, mcnemar_exact, paired_proportion_difference, points_text, wilson_interval
+from robustvla.eval.stats import holm, points_text, wilson_interval
 from robustvla.eval.sweep import SweepConfig, labelled_episode_rows, profile_sweep_defaults
 from robustvla.profiles import get_profile
 
@@ -216,28 +216,24 @@ def loss_success_correlation(points: pd.DataFrame, boot: int = 2000, seed: int =
 
 def eps_versus_control(eps: pd.DataFrame, control: str = CONTROL, rows=ACTION_ROWS) -> pd.DataFrame:
     """Per model other than ``control``: its action average against the control's on the same
-    episodes (``rows`` pooled; pairs both finished), ``model - control`` with Newcombe's 95%
-    interval, the exact McNemar p, Holm's adjustment over the models, and the paper's difference
-    of action averages (``tab:epsilon_ablation``) where it has the model.
+    episodes (``rows`` pooled; :func:`robustvla.eval.table1_stats.paired_comparisons`: pairs both
+    finished, ``model - control`` with Newcombe's 95% interval, the exact McNemar p), Holm's
+    adjustment over the models, and the paper's difference of action averages
+    (``tab:epsilon_ablation``) where it has the model.
 
-    >>> e = pd.DataFrame({"policy": ["pi0"] * 4 + ["eps=0.03"] * 4, "perturbation": ["action/flip"] * 8, "task": 0,
-    ...                   "index": [0, 1, 2, 3] * 2, "outcome": "x", "success": [1, 0, 0, 0, 1, 1, 1, 0]})
+    >>> e = pd.DataFrame({"policy": ["pi0"] * 4 + ["eps=0.03"] * 4, "perturbation": ["action/flip"] * 8, "suite": "libero_spatial", "task": 0,
+    ...                   "index": [0, 1, 2, 3] * 2, "outcome": ["success", "failure", "failure", "failure", "success", "success", "success", "failure"]})
     >>> r = eps_versus_control(e).iloc[0]; r.policy, int(r.pairs), float(r["diff"]), round(float(r.paper_diff), 1)
     ('eps=0.03', 4, 0.5, 8.8)
     """
-    from robustvla.eval.table1 import paired_episodes
+    from robustvla.eval.table1_stats import paired_comparisons
 
     eps = eps[eps.perturbation.isin(rows)]
-    out = []
-    for policy in [p for p in dict.fromkeys(eps.policy) if p != control]:
-        pairs = paired_episodes(eps, control, policy)
-        a, b = pairs.a.to_numpy(bool), pairs.b.to_numpy(bool)
-        diff = paired_proportion_difference(a, b)
-        paper = PAPER_ACTION_AVERAGE.get(policy, np.nan) - PAPER_ACTION_AVERAGE.get(control, np.nan)
-        out.append({"policy": policy, "pairs": len(pairs), "diff": diff["diff"], "ci_low": diff["ci_low"], "ci_high": diff["ci_high"],
-                    "mcnemar_p": mcnemar_exact(a, b)["p_value"] if len(pairs) else np.nan, "paper_diff": paper})
-    table = pd.DataFrame(out, columns=["policy", "pairs", "diff", "ci_low", "ci_high", "mcnemar_p", "paper_diff"])
-    table["holm_p"] = holm(table.mcnemar_p.to_numpy(float)) if len(table) else []
+    models = [p for p in dict.fromkeys(eps.policy) if p != control]
+    pooled = paired_comparisons(eps, [(control, m) for m in models], kinds=("all",))
+    table = pooled.rename(columns={"b": "policy", "low": "ci_low", "high": "ci_high", "p": "mcnemar_p"})[["policy", "pairs", "diff", "ci_low", "ci_high", "mcnemar_p"]]
+    table["paper_diff"] = [PAPER_ACTION_AVERAGE.get(m, np.nan) - PAPER_ACTION_AVERAGE.get(control, np.nan) for m in table.policy]
+    table["holm_p"] = holm(table.mcnemar_p.to_numpy(float))
     return table
 
 
