@@ -75,7 +75,7 @@ from robustvla.robust.methods import get_method
 from robustvla.robust.robust_methods import arm_short
 from robustvla.track import experiment_name, setup_mlflow
 from robustvla.track.bundles import IMPORTED_TAG
-from robustvla.track.mlflow_runs import find_run_by_hash, flatten_params, params_hash, runs_with_hash, start_or_resume_run, tracking_uri, training_run_name
+from robustvla.track.mlflow_runs import experiment_runs, find_run_by_hash, flatten_params, params_hash, runs_with_hash, start_or_resume_run, tracking_uri, training_run_name
 from robustvla.track.registry import register_training_run
 
 TRAIN_KIND = "train"
@@ -411,15 +411,6 @@ class _Processes:
 
 
 # ----------------------------------------------------------------------------- MLflow run
-def _experiment_runs(experiment: str, filter_string: str) -> list:
-    """The runs of ``experiment`` that match ``filter_string``, newest first (none without the experiment)."""
-    setup_mlflow()
-    exp = mlflow.get_experiment_by_name(experiment)
-    if exp is None:
-        return []
-    return mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], output_format="list")
-
-
 @contextlib.contextmanager
 def _open_run(experiment: str, params: dict, run_name: str | None, resume: bool, force: bool, context: dict | None = None, reuse_imported: bool = False):
     """(active run, 'new' | 'resumed' | 'finished')."""
@@ -466,7 +457,7 @@ def _other_data_matches(experiment: str, params: dict) -> list[tuple]:
     """(run, data diff) of each finished run, newest first, with every one of ``params`` but some data.* ones."""
     same = {k: v for k, v in flatten_params(params).items() if not k.startswith("data.")}
     matches = []
-    for run in _experiment_runs(experiment, "attributes.status = 'FINISHED'"):
+    for run in experiment_runs(experiment, "attributes.status = 'FINISHED'"):
         if all(run.data.params.get(k) == v for k, v in same.items()):
             diff = _other_data_diff(run, params)
             if diff:

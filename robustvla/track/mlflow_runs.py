@@ -139,32 +139,27 @@ def find_run(experiment: str, params: Mapping[str, Any], status: str = "FINISHED
     return find_run_by_hash(experiment, params_hash(params), status)
 
 
-def find_run_by_hash(experiment: str, key: str, status: str = "FINISHED") -> Run | None:
-    """The newest run of ``experiment`` tagged with params hash ``key`` and ``status``, or None."""
+def experiment_runs(experiment: str, filter_string: str, max_results: int | None = None) -> list[Run]:
+    """The runs of ``experiment`` matching ``filter_string`` (MLflow's search syntax), newest
+    first, at most ``max_results``; none without the experiment."""
     setup_mlflow()
     exp = mlflow.get_experiment_by_name(experiment)
     if exp is None:
-        return None
-    runs = mlflow.search_runs(
-        experiment_ids=[exp.experiment_id],
-        filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{key}' and attributes.status = '{status}'",
-        order_by=["attributes.start_time DESC"],
-        max_results=1,
-        output_format="list",
-    )
+        return []
+    limit = {} if max_results is None else {"max_results": max_results}
+    return mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=filter_string, order_by=["attributes.start_time DESC"], output_format="list", **limit)
+
+
+def find_run_by_hash(experiment: str, key: str, status: str = "FINISHED") -> Run | None:
+    """The newest run of ``experiment`` tagged with params hash ``key`` and ``status``, or None."""
+    runs = experiment_runs(experiment, f"tags.`{PARAMS_HASH_TAG}` = '{key}' and attributes.status = '{status}'", max_results=1)
     return runs[0] if runs else None
 
 
 def runs_with_hash(experiment: str, key: str, statuses: tuple[str, ...]) -> list[Run]:
     """The runs of ``experiment`` tagged with params hash ``key`` whose status is among
     ``statuses``, newest first (one search; none without the experiment)."""
-    setup_mlflow()
-    exp = mlflow.get_experiment_by_name(experiment)
-    if exp is None:
-        return []
-    runs = mlflow.search_runs(experiment_ids=[exp.experiment_id], filter_string=f"tags.`{PARAMS_HASH_TAG}` = '{key}'",
-                              order_by=["attributes.start_time DESC"], output_format="list")
-    return [r for r in runs if r.info.status in statuses]
+    return [r for r in experiment_runs(experiment, f"tags.`{PARAMS_HASH_TAG}` = '{key}'") if r.info.status in statuses]
 
 
 def origin_run_id(run: Run) -> str:
